@@ -1,0 +1,51 @@
+"""``groomfit`` entry point: builds the parser from the command modules and
+turns user errors into one line on stderr and exit code 2."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from importlib.metadata import PackageNotFoundError, version
+
+from apps import cmd_convert, cmd_head
+from prior import GroomfitError
+
+COMMANDS = (cmd_head, cmd_convert)
+
+
+def _version() -> str:
+    try:
+        return version("groomfit")
+    except PackageNotFoundError:  # running from a checkout without install
+        return "unknown"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="groomfit",
+        description="Strand-level 3D hair capture from calibrated multi-view photos.",
+    )
+    parser.add_argument("--version", action="version", version=f"groomfit {_version()}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for module in COMMANDS:
+        module.add_parser(sub)
+    return parser
+
+
+def print_json(payload: dict) -> None:
+    """Print a command's numbers as one JSON object (snake_case keys, units in names)."""
+    print(json.dumps(payload, indent=2, sort_keys=True))
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.run(args) or 0)
+    except GroomfitError as e:
+        print(f"groomfit {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"groomfit {args.command}: interrupted", file=sys.stderr)
+        return 130

@@ -1,0 +1,74 @@
+"""Shared fixtures. Derived assets (the template head) are cached per test
+session in a temporary folder so the suite never depends on ~/.cache."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+REAL_DEV = REPO.parent / "shared" / "data" / "real-dev"
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _cache_dir(tmp_path_factory):
+    path = tmp_path_factory.mktemp("groomfit-cache")
+    old = os.environ.get("GROOMFIT_CACHE_DIR")
+    os.environ["GROOMFIT_CACHE_DIR"] = str(path)
+    yield path
+    if old is None:
+        os.environ.pop("GROOMFIT_CACHE_DIR", None)
+    else:
+        os.environ["GROOMFIT_CACHE_DIR"] = old
+
+
+@pytest.fixture(scope="session")
+def real_dev() -> Path:
+    """``../shared/data/real-dev``; tests that need it skip when it is absent."""
+    if not REAL_DEV.is_dir():
+        pytest.skip("../shared/data/real-dev is not present")
+    return REAL_DEV
+
+
+@pytest.fixture(scope="session")
+def head():
+    from prior.head import template_head
+
+    return template_head()
+
+
+def random_curves(rng: np.random.Generator, n: int = 20, ragged: bool = True, extras: bool = True):
+    """Random wavy curves in metres, ragged vertex counts by default."""
+    from prior.strands import Curves
+
+    counts = rng.integers(2, 40, size=n) if ragged else np.full(n, 25)
+    pts = []
+    for c in counts:
+        steps = rng.normal(0.0, 0.004, size=(c - 1, 3)) + np.array([0.0, -0.005, 0.001])
+        root = rng.uniform(-0.08, 0.08, size=3)
+        pts.append(np.concatenate([root[None], root + np.cumsum(steps, axis=0)]))
+    kw = {}
+    if extras:
+        kw = dict(
+            widths=rng.uniform(4e-5, 1e-4, size=int(counts.sum())),
+            root_uv=rng.uniform(0, 1, size=(n, 2)),
+            guide=rng.integers(0, 2, size=n).astype(bool),
+        )
+    return Curves(np.concatenate(pts), counts, **kw)
+
+
+def run_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    """Run ``python -m apps`` as a user would, capturing output."""
+    return subprocess.run(
+        [sys.executable, "-m", "apps", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        env={**os.environ},
+        timeout=600,
+    )
