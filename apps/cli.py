@@ -8,10 +8,10 @@ import json
 import sys
 from importlib.metadata import PackageNotFoundError, version
 
-from apps import cmd_convert, cmd_head
+from apps import cmd_convert, cmd_dataset, cmd_head, cmd_synth
 from prior import GroomfitError
 
-COMMANDS = (cmd_head, cmd_convert)
+COMMANDS = (cmd_head, cmd_convert, cmd_synth, cmd_dataset)
 
 
 def _version() -> str:

@@ -132,13 +132,8 @@ class SDFGrid:
         size = torch.tensor(self.values.shape, dtype=self.origin.dtype, device=self.origin.device)
         return self.origin + (size - 1) * self.spacing
 
-    def __call__(self, points: torch.Tensor) -> torch.Tensor:
-        """Signed distance at ``points (..., 3)`` -> ``(...,)``, trilinear.
-
-        Outside the grid the value at the nearest grid point plus the distance
-        to the grid box is returned (a conservative, continuous extension).
-        Gradients flow to ``points``; the result follows their device and dtype.
-        """
+    def _box(self, points: torch.Tensor):
+        """Values, clamped points, grid coordinates and outside distance for ``points``."""
         if points.shape[-1] != 3:
             raise ValueError(f"points must be (..., 3), got {tuple(points.shape)}")
         values = self.values.to(device=points.device, dtype=points.dtype)
@@ -146,7 +141,31 @@ class SDFGrid:
         upper = self.upper.to(device=points.device, dtype=points.dtype)
         inside_box = torch.maximum(torch.minimum(points, upper), origin)
         outside = (points - inside_box).norm(dim=-1)
+        return values, origin, upper, inside_box, outside
 
+    def __call__(self, points: torch.Tensor) -> torch.Tensor:
+        """Signed distance at ``points (..., 3)`` -> ``(...,)``, trilinear.
+
+        Outside the grid the value at the nearest grid point plus the distance
+        to the grid box is returned (a conservative, continuous extension).
+        Gradients flow to ``points``; the result follows their device and dtype.
+        This is the fast path (``grid_sample``); :meth:`reference` is the
+        plain gather implementation it is tested against.
+        """
+        values, origin, upper, inside_box, outside = self._box(points)
+        g = 2.0 * (inside_box - origin) / (upper - origin) - 1.0  # (..., 3) in [-1, 1]
+        # grid_sample wants (N, C, D, H, W) with the last grid coordinate on D:
+        # our (x, y, z) grid becomes (z, y, x) = (D, H, W).
+        vol = values.permute(2, 1, 0)[None, None]
+        flat = g.reshape(1, -1, 1, 1, 3)
+        out = torch.nn.functional.grid_sample(
+            vol, flat, mode="bilinear", padding_mode="border", align_corners=True
+        )
+        return out.reshape(points.shape[:-1]) + outside
+
+    def reference(self, points: torch.Tensor) -> torch.Tensor:
+        """The same field as :meth:`__call__`, by explicit corner gathers."""
+        values, origin, _, inside_box, outside = self._box(points)
         x = (inside_box - origin) / self.spacing  # continuous grid coordinates
         size = torch.tensor(values.shape, device=points.device)
         i0 = torch.minimum(x.detach().floor().long(), size - 2).clamp(min=0)

@@ -158,3 +158,13 @@ def test_cli_head_bad_extension(tmp_path, capsys):
     assert main(["head", "-o", str(tmp_path / "head.xyz")]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "unknown mesh extension" in err
+
+
+def test_sdf_fast_path_matches_reference(head):
+    g = torch.Generator().manual_seed(0)
+    p = (torch.rand(20000, 3, generator=g) - 0.5) * 0.8  # inside and outside the grid box
+    torch.testing.assert_close(head.sdf(p), head.sdf.reference(p), atol=1e-6, rtol=0)
+    q = p[:50].double().requires_grad_(True)
+    ga = torch.autograd.grad(head.sdf(q).sum(), q)[0]
+    gb = torch.autograd.grad(head.sdf.reference(q).sum(), q)[0]
+    torch.testing.assert_close(ga, gb, atol=1e-6, rtol=1e-5)
