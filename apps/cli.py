@@ -8,10 +8,10 @@ import json
 import sys
 from importlib.metadata import PackageNotFoundError, version
 
-from apps import cmd_convert, cmd_dataset, cmd_head, cmd_synth
+from apps import cmd_convert, cmd_dataset, cmd_eval, cmd_head, cmd_sample, cmd_synth, cmd_train
 from prior import GroomfitError
 
-COMMANDS = (cmd_head, cmd_convert, cmd_synth, cmd_dataset)
+COMMANDS = (cmd_head, cmd_convert, cmd_synth, cmd_dataset, cmd_train, cmd_sample, cmd_eval)
 
 
 def _version() -> str:

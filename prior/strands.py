@@ -293,7 +293,7 @@ class Strands:
             )
         return cls(
             torch.as_tensor(np.asarray(pts, dtype=np.float32)),
-            None if curves.root_uv is None else torch.as_tensor(curves.root_uv),
+            None if curves.root_uv is None else torch.tensor(curves.root_uv),
             None if widths is None else torch.as_tensor(np.asarray(widths, dtype=np.float32)),
         )
 

@@ -1,0 +1,103 @@
+"""``groomfit sample`` and ``groomfit interpolate``: grooms from the prior's latent space."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("sample", help="sample a groom from the prior",
+                       description="Draw a hairstyle code from N(0, I) with --seed and decode its guide strands.")  # fmt: skip
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "-o",
+        "--output",
+        type=Path,
+        required=True,
+        help="groom file (.usd .abc .ply .hair .data ...)",
+    )
+    p.add_argument("--units", default="m", choices=["m", "cm", "mm"])
+    p.add_argument("--weights", type=Path, help="folder with the weights (default: shipped)")
+    p.set_defaults(run=run_sample)
+    q = sub.add_parser("interpolate", help="interpolate between two grooms in the hairstyle latent space",
+                       description="Encode two guide grooms (files, or sample seeds as seed:N) and write "
+                       "K grooms along the line between their hairstyle codes.")  # fmt: skip
+    q.add_argument("a", help="groom file or seed:N")
+    q.add_argument("b", help="groom file or seed:N")
+    q.add_argument(
+        "--steps", type=int, default=5, help="grooms to write, ends included (default 5)"
+    )
+    q.add_argument("-o", "--output", type=Path, required=True, help="folder for step_00.usda ...")
+    q.add_argument(
+        "--format", default="usda", help="file extension of the written grooms (default usda)"
+    )
+    q.add_argument("--weights", type=Path)
+    q.set_defaults(run=run_interpolate)
+
+
+def _write(prior, h, path: Path, units: str = "m") -> int:
+    from prior.formats import write_curves
+
+    groom = prior.decode(h).groom(0)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_curves(path, groom.to_curves(guide=True), units=units)
+    return len(groom)
+
+
+def _code(prior, spec: str):
+    """A hairstyle code from ``seed:N`` or a guide groom file on the template head."""
+    import numpy as np
+    import torch
+    from scipy.spatial import cKDTree
+
+    from prior import GroomfitError
+    from prior.formats import read_curves
+    from prior.strands import Strands
+
+    if spec.startswith("seed:"):
+        try:
+            return prior.sample(int(spec[5:]))
+        except ValueError:
+            raise GroomfitError(f"{spec!r}: seed:N needs an integer") from None
+    s = Strands.from_curves(read_curves(spec)).points
+    # put each guide on the scalp texel nearest its root; texels without one are bald
+    roots = prior.roots.numpy()
+    dist, idx = cKDTree(s[:, 0].numpy()).query(roots)
+    if np.median(dist) > 0.01:
+        raise GroomfitError(
+            f"{spec}: its roots are not on the template head's guide texels (median {dist.mean() * 1000:.0f} mm away)"
+        )
+    strands = s[torch.from_numpy(idx)][None]
+    present = torch.from_numpy(dist < 0.01)[None]
+    return prior.encode(strands, present)
+
+
+def run_sample(args) -> int:
+    import torch
+
+    from prior.model import GroomPrior
+
+    prior = GroomPrior.load(args.weights)
+    with torch.no_grad():
+        n = _write(prior, prior.sample(args.seed), args.output, args.units)
+    print(f"sample seed {args.seed}: {n} guide strands; wrote {args.output}")
+    return 0
+
+
+def run_interpolate(args) -> int:
+    import torch
+
+    from prior import GroomfitError
+    from prior.model import GroomPrior
+
+    if args.steps < 2:
+        raise GroomfitError("--steps must be at least 2")
+    prior = GroomPrior.load(args.weights)
+    with torch.no_grad():
+        ha, hb = _code(prior, args.a), _code(prior, args.b)
+        for i in range(args.steps):
+            t = i / (args.steps - 1)
+            path = args.output / f"step_{i:02d}.{args.format.lstrip('.')}"
+            _write(prior, prior.interpolate(ha, hb, t), path)
+            print(f"t={t:.2f}: wrote {path}")
+    return 0

@@ -1,0 +1,61 @@
+"""16 random grooms from the shipped prior: a contact sheet and a penetration check.
+
+    python benchmarks/prior_samples.py
+
+Writes docs/prior_samples.png (seeds 0-15, front and back views of the
+decoded guide strands) and prints the share of guide vertices inside the
+head (trimesh's ray-cast inside test, independent of the SDF).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from prior.model import GroomPrior
+from prior.preview import render_groom
+
+DOCS = Path(__file__).resolve().parents[1] / "docs"
+
+
+def main() -> dict:
+    prior = GroomPrior.load()
+    head = prior.head
+    tiles, inside, total = [], 0, 0
+    with torch.no_grad():
+        for seed in range(16):
+            groom = prior.decode(prior.sample(seed)).groom(0)
+            pts = groom.points.numpy()
+            flat = pts.reshape(-1, 3)
+            inside += int(head.mesh.contains(flat).sum())
+            total += len(flat)
+            pair = np.concatenate(
+                [render_groom(pts, head, v, size=200) for v in ("front", "back")], 1
+            )
+            cv2.putText(
+                pair,
+                f"seed {seed}",
+                (6, 18),
+                cv2.FONT_HERSHEY_SIMPLEX,
+                0.5,
+                (20, 20, 20),
+                1,
+                cv2.LINE_AA,
+            )
+            tiles.append(pair)
+    rows = [np.concatenate(tiles[i : i + 4], 1) for i in range(0, 16, 4)]
+    DOCS.mkdir(exist_ok=True)
+    cv2.imwrite(
+        str(DOCS / "prior_samples.png"), cv2.cvtColor(np.concatenate(rows, 0), cv2.COLOR_RGB2BGR)
+    )
+    result = {"samples": 16, "vertices": total, "inside_fraction": inside / total}
+    print(json.dumps(result, indent=2))
+    return result
+
+
+if __name__ == "__main__":
+    main()

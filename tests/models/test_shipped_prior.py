@@ -1,0 +1,57 @@
+"""The shipped weights: they load, decode plausibly and report their metrics."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from apps.cli import main
+from prior.weights import WEIGHTS_DIR
+
+pytestmark = pytest.mark.skipif(
+    not (WEIGHTS_DIR / "hairstyle_vae.safetensors").exists(), reason="no shipped weights yet"
+)
+
+
+def test_manifest_matches_the_files():
+    from prior.train.loop import sha256
+
+    manifest = json.loads((WEIGHTS_DIR / "manifest.json").read_text())
+    for network in ("strand-vae", "hairstyle-vae"):
+        entry = manifest[network]
+        assert sha256(WEIGHTS_DIR / entry["file"]) == entry["sha256"]
+        assert entry["metrics"] and entry["config"] and entry["data"]["categories"]
+    assert sum(p.stat().st_size for p in WEIGHTS_DIR.glob("*.safetensors")) < 50e6
+
+
+def test_samples_are_grooms_on_the_head(head):
+    from prior.model import GroomPrior
+
+    prior = GroomPrior.load()
+    with torch.no_grad():
+        g = prior.decode(prior.sample(seed=0, count=4))
+    pts = g.strands[g.present].numpy()
+    assert len(pts) > 100 and np.isfinite(pts).all()
+    lengths = np.linalg.norm(np.diff(pts, axis=1), axis=-1).sum(1)
+    assert 0.003 < np.median(lengths) < 1.5
+    inside = head.mesh.contains(pts.reshape(-1, 3)[::7])
+    assert inside.mean() < 0.05
+
+
+def test_eval_prior_on_real_grooms(real_dev, capsys):
+    assert (
+        main(["eval", "prior", "--grooms", str(real_dev / "sintel" / "sintel_hair.tfx"), "--json"])
+        == 0
+    )
+    m = json.loads(capsys.readouterr().out)
+    assert m["strands"] == 228 and 0 < m["strand_vae_pos_err_mm"] < 20
+
+
+def test_eval_prior_heldout_keys(capsys):
+    assert main(["eval", "prior", "--per-category", "1", "--json"]) == 0
+    m = json.loads(capsys.readouterr().out)
+    for k in ("strand_vae_pos_err_mm", "strand_vae_loc_err_mm", "hairstyle_vae_pos_err_mm",
+              "hairstyle_vae_loc_err_mm", "baldness_iou", "messiness_rel_mm"):  # fmt: skip
+        assert np.isfinite(m[k]), k
+    assert m["grooms"] == 27

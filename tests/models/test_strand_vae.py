@@ -1,0 +1,66 @@
+import pytest
+import torch
+
+from prior import freq_code as fc
+from prior.strand_vae import StrandVAE, StrandVAEConfig, strand_vae_loss
+
+TINY = StrandVAEConfig(hidden=32, latent=8)
+
+
+def _codes(n=64, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    pts = torch.randn(n, 100, 3, generator=g).cumsum(1) * 0.003
+    return pts, fc.encode(pts)
+
+
+def test_shapes_and_layer_counts():
+    m = StrandVAE(TINY)
+    linear = [x for x in m.encoder.modules() if isinstance(x, torch.nn.Linear)]
+    assert len(linear) == 7  # paper: 7-layer MLP encoder
+    assert len([x for x in m.decoder.modules() if isinstance(x, torch.nn.Linear)]) == 6
+    sine = StrandVAE(StrandVAEConfig(hidden=32, latent=8, decoder="modulated-sine"))
+    assert (
+        len(sine.decoder.synthesis) + 1 == 6
+    )  # the paper's decoder: 5 sine layers + linear output
+    assert sine.decode(torch.zeros(3, 8)).shape == (3, 459)
+    with pytest.raises(ValueError):
+        StrandVAE(StrandVAEConfig(decoder="transformer"))
+    _, code = _codes()
+    m.set_normalisation(code)
+    m.eval()
+    out, mu, logvar = m(code)
+    assert out.shape == (64, 459) and mu.shape == (64, 8) and logvar.shape == (64, 8)
+    z = torch.zeros(2, 3, 8)
+    assert m.decode(z).shape == (2, 3, 459)
+    assert m.decode_strands(z, torch.zeros(2, 3, 3)).shape == (2, 3, 100, 3)
+    with pytest.raises(ValueError):
+        m.encode(torch.zeros(4, 458))
+    with pytest.raises(ValueError):
+        m.decode(torch.zeros(4, 9))
+
+
+def test_loss_is_zero_for_a_perfect_reconstruction():
+    _, code = _codes()
+    mu = torch.zeros(64, 8)
+    loss = strand_vae_loss(TINY, code, code, mu, torch.zeros(64, 8))
+    for k in ("amplitude", "phase", "kl", "position_mm", "total"):
+        assert float(loss[k]) == pytest.approx(0.0, abs=1e-5), k
+    worse = strand_vae_loss(TINY, code * 1.1, code, mu, torch.zeros(64, 8))
+    assert float(worse["total"]) > 0.1 and float(worse["position_mm"]) > 0
+
+
+def test_a_few_steps_reduce_the_loss():
+    torch.manual_seed(0)
+    _, code = _codes(256)
+    m = StrandVAE(TINY)
+    m.set_normalisation(code)
+    opt = torch.optim.Adam(m.parameters(), 1e-3)
+    first = None
+    for _ in range(60):
+        out, mu, logvar = m(code)
+        loss = strand_vae_loss(TINY, out, code, mu, logvar)["total"]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        first = first if first is not None else float(loss)
+    assert float(loss) < 0.7 * first

@@ -1,0 +1,225 @@
+"""Training runs end to end on a tiny dataset: resume, DDP, export, GroomPrior."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from apps.cli import main
+from prior.synth.dataset import build_dataset
+
+
+@pytest.fixture(scope="module")
+def tiny_data(tmp_path_factory, head):
+    out = tmp_path_factory.mktemp("data") / "ds"
+    build_dataset(out, per_category=3, test_per_category=1, categories=["bob", "crown_bald"])
+    return out
+
+
+ARGS = ["--hidden", "32", "--batch", "256", "--eval-every", "3"]
+
+
+def _weights(run):
+    from safetensors.torch import load_file
+
+    return load_file(str(run / "model.safetensors"))
+
+
+def test_resume_gives_the_same_weights_as_an_uninterrupted_run(tiny_data, tmp_path):
+    full, part = tmp_path / "full", tmp_path / "part"
+    assert (
+        main(
+            [
+                "train",
+                "strand-vae",
+                "--data",
+                str(tiny_data),
+                "-o",
+                str(full),
+                "--max-steps",
+                "6",
+                *ARGS,
+            ]
+        )
+        == 0
+    )
+    assert (
+        main(
+            [
+                "train",
+                "strand-vae",
+                "--data",
+                str(tiny_data),
+                "-o",
+                str(part),
+                "--max-steps",
+                "3",
+                *ARGS,
+            ]
+        )
+        == 0
+    )
+    assert (
+        main(
+            [
+                "train",
+                "strand-vae",
+                "--data",
+                str(tiny_data),
+                "-o",
+                str(part),
+                "--max-steps",
+                "6",
+                "--resume",
+                *ARGS,
+            ]
+        )
+        == 0
+    )
+    a, b = _weights(full), _weights(part)
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=1e-6)
+    log = json.loads((full / "log.json").read_text())
+    assert [r["step"] for r in log] == [3, 6] and "pos_err_mm" in log[-1]
+    assert (full / "loss.png").exists() and (full / "log.csv").exists()
+
+
+def test_run_folder_errors(tiny_data, tmp_path, capsys):
+    run = tmp_path / "r"
+    assert (
+        main(
+            [
+                "train",
+                "strand-vae",
+                "--data",
+                str(tiny_data),
+                "-o",
+                str(run),
+                "--max-steps",
+                "2",
+                *ARGS,
+            ]
+        )
+        == 0
+    )
+    # a second run into the same folder must not overwrite it silently
+    assert (
+        main(
+            [
+                "train",
+                "strand-vae",
+                "--data",
+                str(tiny_data),
+                "-o",
+                str(run),
+                "--max-steps",
+                "2",
+                *ARGS,
+            ]
+        )
+        == 2
+    )
+    assert "--resume" in capsys.readouterr().err
+    assert (
+        main(["train", "strand-vae", "--data", str(tmp_path / "nope"), "-o", str(tmp_path / "x")])
+        == 2
+    )
+    assert (
+        main(["train", "hairstyle-vae", "--data", str(tiny_data), "-o", str(tmp_path / "h")]) == 2
+    )
+
+
+def test_hairstyle_vae_trains_on_a_strand_vae_and_groomprior_loads_both(tiny_data, tmp_path):
+    sv = tmp_path / "sv"
+    assert (
+        main(
+            [
+                "train",
+                "strand-vae",
+                "--data",
+                str(tiny_data),
+                "-o",
+                str(sv),
+                "--max-steps",
+                "3",
+                *ARGS,
+            ]
+        )
+        == 0
+    )
+    hv = tmp_path / "hv"
+    assert main(["train", "hairstyle-vae", "--data", str(tiny_data), "-o", str(hv), "--strand-vae",
+                 str(sv / "model.safetensors"), "--channels", "16", "--batch", "4", "--max-steps", "3",
+                 "--eval-every", "3"]) == 0  # fmt: skip
+    meta = json.loads((hv / "model.json").read_text())
+    assert {"pos_err_mm", "loc_err_mm", "baldness_iou", "messiness_rel_mm"} <= set(meta["metrics"])
+    weights = tmp_path / "weights"
+    weights.mkdir()
+    (weights / "strand_vae.safetensors").write_bytes((sv / "model.safetensors").read_bytes())
+    (weights / "hairstyle_vae.safetensors").write_bytes((hv / "model.safetensors").read_bytes())
+    from prior.model import GroomPrior
+
+    prior = GroomPrior.load(weights)
+    with torch.no_grad():
+        h = prior.sample(seed=3, count=2)
+        assert torch.equal(h, prior.sample(seed=3, count=2))
+        g = prior.decode(h)
+        t = len(prior.texels)
+        assert g.strands.shape == (2, t, 100, 3) and g.present.shape == (2, t)
+        torch.testing.assert_close(g.strands[:, :, 0], prior.roots.expand(2, -1, -1))
+        h2 = prior.encode(g.strands, g.present)
+        assert h2.shape == (2, prior.latent_size)
+        mid = prior.interpolate(h[:1], h[1:], 0.5)
+        torch.testing.assert_close(mid, (h[:1] + h[1:]) / 2)
+        torch.testing.assert_close(prior.arithmetic(h[:1], h[:1], h[1:]), h[1:])
+    out = tmp_path / "s.usda"
+    assert main(["sample", "--seed", "1", "-o", str(out), "--weights", str(weights)]) == 0
+    assert main(["interpolate", "seed:1", str(out), "--steps", "3", "-o", str(tmp_path / "i"),
+                 "--weights", str(weights)]) == 0  # fmt: skip
+    assert len(list((tmp_path / "i").glob("step_*.usda"))) == 3
+
+
+def test_torchrun_two_processes(tiny_data, tmp_path):
+    run = tmp_path / "ddp"
+    env = {**os.environ, "GROOMFIT_DDP_BACKEND": "gloo", "OMP_NUM_THREADS": "1"}
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "torch.distributed.run",
+            "--nproc_per_node",
+            "2",
+            "--master_port",
+            "29517",
+            "-m",
+            "apps",
+            "train",
+            "strand-vae",
+            "--data",
+            str(tiny_data),
+            "-o",
+            str(run),
+            "--max-steps",
+            "4",
+            "--hidden",
+            "32",
+            "--batch",
+            "128",
+            "--eval-every",
+            "2",
+            "--threads",
+            "1",
+        ],  # fmt: skip
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=env,
+    )
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert (run / "model.safetensors").exists()
+    assert [row["step"] for row in json.loads((run / "log.json").read_text())] == [2, 4]
+    _ = np
