@@ -19,7 +19,7 @@ def heldout_split(per_category: int = 10, data_dir: str | Path | None = None) ->
     if data_dir is not None:
         return load_split(data_dir, "test")
     from prior.head import GUIDE_RES, template_head
-    from prior.synth.dataset import _one_groom, rebuild_strands
+    from prior.synth.dataset import groom_arrays, rebuild_strands
 
     scalp = template_head().scalp(GUIDE_RES)
     texels = np.argwhere(scalp.mask)
@@ -27,7 +27,7 @@ def heldout_split(per_category: int = 10, data_dir: str | Path | None = None) ->
     parts = []
     for c in RECIPES:
         for s in split_seeds("test", per_category):
-            g = _one_groom((c, s, 0))
+            g = groom_arrays((c, s, 0))
             parts.append(
                 (rebuild_strands(roots, g["displacements"]), g["present"], g["baldness"], c, s)
             )

@@ -87,7 +87,8 @@ def rebuild_strands(roots: np.ndarray, displacements: np.ndarray) -> np.ndarray:
     )
 
 
-def _one_groom(args) -> dict[str, np.ndarray]:
+def groom_arrays(args) -> dict[str, np.ndarray]:
+    """The stored arrays of one groom; ``args = (category, seed, extra_roots)``."""
     category, seed, extra = args
     head = template_head()
     scalp = head.scalp(GUIDE_RES)
@@ -158,7 +159,7 @@ def build_dataset(
                     continue
                 seeds = split_seeds(split, count)
                 jobs = [(c, s, extra_roots) for s in seeds]
-                results = list(pool.map(_one_groom, jobs) if pool else map(_one_groom, jobs))
+                results = list(pool.map(groom_arrays, jobs) if pool else map(groom_arrays, jobs))
                 arrays = {k: np.stack([r[k] for r in results]) for k in results[0]}
                 arrays["seeds"] = np.array(seeds, dtype=np.int64)
                 arrays["param_names"] = np.array(list(RECIPES[c].params))

@@ -141,9 +141,8 @@ def train_hairstyle_vae(
     gen = torch.Generator()
 
     def step(m, i: int) -> dict[str, torch.Tensor]:
-        gen.manual_seed(
-            step_seed(loop.seed, i, rank)
-        )  # noise is a function of the step: exact resume
+        # the noise is a function of the step, so a resumed run is exact
+        gen.manual_seed(step_seed(loop.seed, i, rank))
         idx = torch.from_numpy(schedule(i))
         lm, bald = train.maps[idx], train.baldness[idx]
         m_hat, b_hat, mu, logvar = m(lm, bald, scalp, generator=gen)

@@ -83,9 +83,8 @@ def train_strand_vae(
     gen = torch.Generator()
 
     def step(m, i: int) -> dict[str, torch.Tensor]:
-        gen.manual_seed(
-            step_seed(loop.seed, i, rank)
-        )  # noise is a function of the step: exact resume
+        # the noise is a function of the step, so a resumed run is exact
+        gen.manual_seed(step_seed(loop.seed, i, rank))
         code = fc.encode(train.strands[torch.from_numpy(schedule(i))])
         code_hat, mu, logvar = m(code, generator=gen)  # through the DDP wrapper when there is one
         return strand_vae_loss(cfg, code_hat, code, mu, logvar, model)

@@ -29,57 +29,16 @@ def _weights(run):
     return load_file(str(run / "model.safetensors"))
 
 
+def _train(data, out, steps: int, *extra: str) -> int:
+    argv = ["train", "strand-vae", "--data", str(data), "-o", str(out), "--max-steps", str(steps)]
+    return main([*argv, *ARGS, *extra])
+
+
 def test_resume_gives_the_same_weights_as_an_uninterrupted_run(tiny_data, tmp_path):
     full, part = tmp_path / "full", tmp_path / "part"
-    assert (
-        main(
-            [
-                "train",
-                "strand-vae",
-                "--data",
-                str(tiny_data),
-                "-o",
-                str(full),
-                "--max-steps",
-                "6",
-                *ARGS,
-            ]
-        )
-        == 0
-    )
-    assert (
-        main(
-            [
-                "train",
-                "strand-vae",
-                "--data",
-                str(tiny_data),
-                "-o",
-                str(part),
-                "--max-steps",
-                "3",
-                *ARGS,
-            ]
-        )
-        == 0
-    )
-    assert (
-        main(
-            [
-                "train",
-                "strand-vae",
-                "--data",
-                str(tiny_data),
-                "-o",
-                str(part),
-                "--max-steps",
-                "6",
-                "--resume",
-                *ARGS,
-            ]
-        )
-        == 0
-    )
+    assert _train(tiny_data, full, 6) == 0
+    assert _train(tiny_data, part, 3) == 0
+    assert _train(tiny_data, part, 6, "--resume") == 0
     a, b = _weights(full), _weights(part)
     for k in a:
         torch.testing.assert_close(a[k], b[k], rtol=0, atol=1e-6)
@@ -90,44 +49,11 @@ def test_resume_gives_the_same_weights_as_an_uninterrupted_run(tiny_data, tmp_pa
 
 def test_run_folder_errors(tiny_data, tmp_path, capsys):
     run = tmp_path / "r"
-    assert (
-        main(
-            [
-                "train",
-                "strand-vae",
-                "--data",
-                str(tiny_data),
-                "-o",
-                str(run),
-                "--max-steps",
-                "2",
-                *ARGS,
-            ]
-        )
-        == 0
-    )
+    assert _train(tiny_data, run, 2) == 0
     # a second run into the same folder must not overwrite it silently
-    assert (
-        main(
-            [
-                "train",
-                "strand-vae",
-                "--data",
-                str(tiny_data),
-                "-o",
-                str(run),
-                "--max-steps",
-                "2",
-                *ARGS,
-            ]
-        )
-        == 2
-    )
+    assert _train(tiny_data, run, 2) == 2
     assert "--resume" in capsys.readouterr().err
-    assert (
-        main(["train", "strand-vae", "--data", str(tmp_path / "nope"), "-o", str(tmp_path / "x")])
-        == 2
-    )
+    assert _train(tmp_path / "nope", tmp_path / "x", 2) == 2
     assert (
         main(["train", "hairstyle-vae", "--data", str(tiny_data), "-o", str(tmp_path / "h")]) == 2
     )
@@ -135,22 +61,7 @@ def test_run_folder_errors(tiny_data, tmp_path, capsys):
 
 def test_hairstyle_vae_trains_on_a_strand_vae_and_groomprior_loads_both(tiny_data, tmp_path):
     sv = tmp_path / "sv"
-    assert (
-        main(
-            [
-                "train",
-                "strand-vae",
-                "--data",
-                str(tiny_data),
-                "-o",
-                str(sv),
-                "--max-steps",
-                "3",
-                *ARGS,
-            ]
-        )
-        == 0
-    )
+    assert _train(tiny_data, sv, 3) == 0
     hv = tmp_path / "hv"
     assert main(["train", "hairstyle-vae", "--data", str(tiny_data), "-o", str(hv), "--strand-vae",
                  str(sv / "model.safetensors"), "--channels", "16", "--batch", "4", "--max-steps", "3",
