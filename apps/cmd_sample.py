@@ -65,7 +65,7 @@ def _code(prior, spec: str):
     dist, idx = cKDTree(s[:, 0].numpy()).query(roots)
     if np.median(dist) > 0.01:
         raise GroomfitError(
-            f"{spec}: its roots are not on the template head's guide texels (median {dist.mean() * 1000:.0f} mm away)"
+            f"{spec}: its roots are not on the template head's guide texels (median {np.median(dist) * 1000:.0f} mm away)"
         )
     strands = s[torch.from_numpy(idx)][None]
     present = torch.from_numpy(dist < 0.01)[None]

@@ -55,3 +55,11 @@ def test_eval_prior_heldout_keys(capsys):
               "hairstyle_vae_loc_err_mm", "baldness_iou", "messiness_rel_mm"):  # fmt: skip
         assert np.isfinite(m[k]), k
     assert m["grooms"] == 27
+
+
+def test_interpolate_rejects_grooms_off_the_template_head(real_dev, tmp_path, capsys):
+    groom = real_dev / "sintel" / "sintel_hair.tfx"  # another head, another frame
+    assert main(["interpolate", "seed:1", str(groom), "-o", str(tmp_path / "i")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "not on the template head" in err
+    assert main(["interpolate", "seed:x", "seed:2", "-o", str(tmp_path / "i")]) == 2
