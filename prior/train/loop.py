@@ -18,7 +18,7 @@ import os
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -262,14 +262,6 @@ def load_best(model: torch.nn.Module, out_dir: Path) -> dict:
     saved = torch.load(path, weights_only=True, map_location="cpu")
     model.load_state_dict(saved["model"])
     return saved
-
-
-def config_dict(*parts) -> dict:
-    """One flat dict of several dataclass configs (for checkpoints and manifests)."""
-    out = {}
-    for name, cfg in parts:
-        out[name] = asdict(cfg)
-    return out
 
 
 def step_seed(seed: int, step: int, rank: int) -> int:

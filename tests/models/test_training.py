@@ -82,6 +82,7 @@ def test_hairstyle_vae_trains_on_a_strand_vae_and_groomprior_loads_both(tiny_dat
         t = len(prior.texels)
         assert g.strands.shape == (2, t, 100, 3) and g.present.shape == (2, t)
         torch.testing.assert_close(g.strands[:, :, 0], prior.roots.expand(2, -1, -1))
+        torch.testing.assert_close(prior.decode_latents(g.latents), g.strands)
         h2 = prior.encode(g.strands, g.present)
         assert h2.shape == (2, prior.latent_size)
         mid = prior.interpolate(h[:1], h[1:], 0.5)
