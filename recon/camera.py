@@ -49,7 +49,8 @@ _MODEL_LAYOUT = {
     "SIMPLE_RADIAL_FISHEYE": (1, 1),
     "RADIAL_FISHEYE": (1, 2),
     "THIN_PRISM_FISHEYE": (2, 8),
-    "RAD_TAN_THIN_PRISM_FISHEYE": (2, 16),
+    "RAD_TAN_THIN_PRISM_FISHEYE": (2, 12),
+    "EUCM": (2, 2),
     "SIMPLE_FISHEYE": (1, 0),
     "FISHEYE": (2, 0),
     "SIMPLE_DIVISION": (1, 1),
@@ -144,14 +145,19 @@ class Camera:
         return replace(self, R=R, t=t)
 
     def scaled(self, factor: float) -> Camera:
-        """The same camera for an image resized by ``factor`` (pixel centres kept
-        at integers)."""
+        """The same camera for an image resized by ``factor`` (see :meth:`resized`)."""
+        return self.resized(max(1, round(self.height * factor)), max(1, round(self.width * factor)))
+
+    def resized(self, height: int, width: int) -> Camera:
+        """The same camera for the image resized to ``height x width``; each axis
+        scales by its own exact factor and pixel centres stay at integers."""
+        sx, sy = width / self.width, height / self.height
         K = self.K.copy()
-        K[:2, :2] *= factor
-        K[:2, 2] = (K[:2, 2] + 0.5) * factor - 0.5
-        h = max(1, round(self.height * factor))
-        w = max(1, round(self.width * factor))
-        return replace(self, K=K, height=h, width=w)
+        K[0] *= sx
+        K[1] *= sy
+        K[0, 2] = (self.K[0, 2] + 0.5) * sx - 0.5
+        K[1, 2] = (self.K[1, 2] + 0.5) * sy - 0.5
+        return replace(self, K=K, height=int(height), width=int(width))
 
 
 def look_at(eye, target, up=(0.0, 1.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
