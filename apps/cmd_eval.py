@@ -1,4 +1,5 @@
-"""``groomfit eval prior``: metrics of the shipped prior."""
+"""``groomfit eval prior``: metrics of the shipped prior; ``groomfit eval recon``:
+point-wise precision/recall/F1 and Chamfer distance of a reconstructed groom."""
 
 from __future__ import annotations
 
@@ -6,7 +7,11 @@ from pathlib import Path
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("eval", help="evaluate the prior", description="Evaluate groomfit's models.")
+    p = sub.add_parser(
+        "eval",
+        help="evaluate the prior or a reconstruction",
+        description="Evaluate groomfit's models and reconstructions.",
+    )
     what = p.add_subparsers(dest="what", metavar="WHAT", required=True)
     q = what.add_parser(
         "prior",
@@ -25,6 +30,33 @@ def add_parser(sub) -> None:
     q.add_argument("--weights", type=Path, help="folder with strand_vae/hairstyle_vae.safetensors")
     q.add_argument("--json", action="store_true", help="print the metrics as JSON")
     q.set_defaults(run=run)
+    r = what.add_parser(
+        "recon",
+        help="precision/recall/F1 and Chamfer of a groom against ground truth",
+        description="Point-wise precision, recall and F1 at (2 mm, 20 deg), (3 mm, 30 deg) and "
+        "(4 mm, 40 deg) and the Chamfer distance (mm) of PRED against GT (the Neural Haircut "
+        "protocol; definitions in recon/metrics.py). Both files are read in metres and must be "
+        "in the same frame; points are matched to any nearby point, never by strand.",
+    )
+    r.add_argument("pred", type=Path, help="reconstructed groom (any readable format)")
+    r.add_argument("gt", type=Path, help="ground-truth groom, in the same frame")
+    r.add_argument(
+        "--resample",
+        type=int,
+        default=100,
+        metavar="L",
+        help="resample every strand to L points by arc length first (default 100; "
+        "0: score the stored vertices)",
+    )
+    r.add_argument(
+        "--max-points",
+        type=int,
+        metavar="N",
+        help="score a seeded random subset of at most N points per side (default: all)",
+    )
+    r.add_argument("--seed", type=int, default=0, help="seed of --max-points (default 0)")
+    r.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    r.set_defaults(run=run_recon)
 
 
 def run(args) -> int:
@@ -43,6 +75,36 @@ def run(args) -> int:
         metrics["strands"] = int(sum(len(s) for s in strands))
     else:
         metrics = prior_metrics(prior, heldout_split(args.per_category, args.data))
+    if args.json:
+        print_json(metrics)
+    else:
+        for k, v in metrics.items():
+            print(f"{k}: {v:.4g}" if isinstance(v, float) else f"{k}: {v}")
+    return 0
+
+
+def run_recon(args) -> int:
+    from apps.cli import print_json
+    from prior import GroomfitError
+    from prior.formats import read_curves
+    from prior.strands import resample_polylines
+    from recon.metrics import scores
+
+    if args.resample == 1 or args.resample < 0:
+        raise GroomfitError(f"--resample must be 0 or at least 2, not {args.resample}")
+    grooms, sizes = [], {}
+    for name, path in (("pred", args.pred), ("gt", args.gt)):
+        curves = read_curves(path)
+        if args.resample:
+            groom = resample_polylines(curves.points, curves.counts, args.resample)[0]
+        elif (curves.counts < 2).any():
+            raise GroomfitError(f"{path}: strands with fewer than 2 vertices; use --resample")
+        else:
+            groom = curves
+        grooms.append(groom)
+        sizes[f"{name}_strands"] = len(curves)
+        sizes[f"{name}_points"] = len(curves) * args.resample or len(curves.points)
+    metrics = {**scores(*grooms, max_points=args.max_points, seed=args.seed), **sizes}
     if args.json:
         print_json(metrics)
     else:

@@ -1,0 +1,431 @@
+"""Reconstruction metrics: point-wise precision, recall, F1 and Chamfer distance.
+
+The protocol of Neural Haircut (Sklyarova et al. 2023) and HairGS: strands are
+compared point to point, never strand to strand, so strand order, strand count
+and where a strand is cut do not matter.
+
+Definitions (``pred`` and ``gt`` in the same frame, metres)
+----------------------------------------------------------
+Tangent
+    Each point's tangent is the undirected unit direction of its strand there:
+    central differences ``p[i+1] - p[i-1]``, one-sided at the root and the tip.
+    A point whose difference is zero (coincident neighbours) has no tangent and
+    never passes an angle test.
+Precision at (d mm, a deg)
+    The fraction of predicted points that have at least one ground-truth point
+    within distance ``d`` (``<=``) whose tangent is within angle ``a`` of theirs,
+    undirected: ``|cos| >= cos(a)``.
+Recall at (d mm, a deg)
+    The same with the roles swapped: the fraction of ground-truth points matched
+    by some predicted point.
+F1
+    ``2 P R / (P + R)``, 0 when both are 0.
+Chamfer distance (mm)
+    ``0.5 * (mean over pred points of the distance to the nearest gt point
+    + mean over gt points of the distance to the nearest pred point)``; plain
+    (not squared) Euclidean distances, positions only.
+
+Thresholds are (2 mm, 20 deg), (3 mm, 30 deg) and (4 mm, 40 deg); keys are
+``precision_2mm_20deg``, ``recall_2mm_20deg``, ``f1_2mm_20deg``, ... and
+``chamfer_mm``.
+
+:func:`scores` is exact (it counts the same matches as the brute-force
+:func:`reference_scores`) and fast: one KD-tree per side; the 2 nearest
+neighbours of every query point first (they also give the Chamfer distance),
+then the 8 and the 32 nearest for the points still undecided at some threshold
+(their k nearest all lie within it, none in the right direction), then a ball
+query for the very few left. All thresholds are decided from the same
+queries; the points are queried in the trees' spatial order, threads take
+chunks of them.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from itertools import chain
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from prior import GroomfitError
+from prior.strands import Curves, Strands
+
+__all__ = ["THRESHOLDS", "metric_keys", "point_tangents", "reference_scores", "scores"]
+
+THRESHOLDS: tuple[tuple[float, float], ...] = ((2.0, 20.0), (3.0, 30.0), (4.0, 40.0))
+"""(distance in mm, angle in degrees) pairs of the protocol."""
+
+_TIERS = (2, 8, 32)
+"""Neighbour counts fetched in turn, each for the points the previous left open
+(tuned on dense synthetic grooms with benchmarks/bench_metrics.py)."""
+_CHUNK = 1 << 17
+"""Query points per task (bounds the memory of the gathered arrays)."""
+_MARGIN = 1e-9
+"""Relative slack on every KD-tree radius: the trees only propose candidates. A
+candidate is inside a threshold by the tree's distance where that clears the
+threshold by more than this, else by the squared distance of :func:`_sq_dist`
+(what the reference uses), so rounding inside the tree never decides a point
+that lies on a threshold."""
+
+
+def _tag(d_mm: float, a_deg: float) -> str:
+    return f"{d_mm:g}mm_{a_deg:g}deg"
+
+
+def metric_keys(thresholds: Sequence[tuple[float, float]] = THRESHOLDS) -> list[str]:
+    """The result keys, in order: precision, recall, F1 per threshold, then ``chamfer_mm``."""
+    keys = [f"{m}_{_tag(d, a)}" for d, a in thresholds for m in ("precision", "recall", "f1")]
+    return keys + ["chamfer_mm"]
+
+
+# --------------------------------------------------------------------------- input
+
+
+def _as_groom(x, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(P, 3)`` float64 points and ``(N,)`` int64 counts of a groom, validated.
+
+    Accepts :class:`~prior.strands.Curves`, :class:`~prior.strands.Strands`,
+    an ``(N, L, 3)`` array or tensor, or a sequence of ``(L_i, 3)`` polylines.
+    """
+    if isinstance(x, Strands):
+        x = x.points
+    if hasattr(x, "detach"):  # a torch tensor
+        x = x.detach().cpu().numpy()
+    if isinstance(x, Curves):
+        points = np.asarray(x.points, dtype=np.float64)
+        counts = np.asarray(x.counts, dtype=np.int64)
+    elif isinstance(x, np.ndarray):
+        if x.ndim != 3 or x.shape[-1] != 3:
+            raise GroomfitError(f"{name} strands must be (N, L, 3), got {x.shape}")
+        points = x.astype(np.float64, copy=False).reshape(-1, 3)
+        counts = np.full(x.shape[0], x.shape[1], dtype=np.int64)
+    elif isinstance(x, Sequence) and not isinstance(x, str):
+        parts = [np.asarray(s, dtype=np.float64) for s in x]
+        for i, s in enumerate(parts):
+            if s.ndim != 2 or s.shape[1] != 3:
+                raise GroomfitError(f"{name} strand {i} must be (L, 3), got {s.shape}")
+        points = np.concatenate(parts) if parts else np.zeros((0, 3))
+        counts = np.array([len(s) for s in parts], dtype=np.int64)
+    else:
+        raise GroomfitError(
+            f"{name} must be Curves, Strands, an (N, L, 3) array or a list of (L, 3) "
+            f"polylines, not {type(x).__name__}"
+        )
+    if len(counts) == 0 or len(points) == 0:
+        raise GroomfitError(f"{name} groom is empty")
+    short = np.flatnonzero(counts < 2)
+    if len(short):
+        raise GroomfitError(
+            f"{name} strand {short[0]} has {counts[short[0]]} point(s); "
+            "every strand needs at least 2"
+        )
+    if not np.isfinite(points).all():
+        bad = int((~np.isfinite(points).all(axis=1)).sum())
+        raise GroomfitError(f"{name} has {bad} non-finite points")
+    return points, counts
+
+
+def point_tangents(points: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Undirected unit tangents of ragged polylines.
+
+    Args:
+        points: ``(P, 3)`` vertices, polyline after polyline (metres).
+        counts: ``(N,)`` vertices per polyline, each >= 2, summing to P.
+
+    Returns:
+        ``(P, 3)`` float64: ``p[i+1] - p[i-1]`` normalised (``p[1] - p[0]`` at
+        the root, ``p[-1] - p[-2]`` at the tip); zero where that difference is.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    ends = np.cumsum(np.asarray(counts, dtype=np.int64))
+    starts = ends - np.asarray(counts, dtype=np.int64)
+    t = np.empty_like(points)
+    np.subtract(points[2:], points[:-2], out=t[1:-1])  # no temporary: big grooms
+    t[starts] = points[starts + 1] - points[starts]
+    t[ends - 1] = points[ends - 1] - points[ends - 2]
+    n = np.sqrt(np.einsum("ij,ij->i", t, t))
+    t *= np.divide(1.0, n, out=np.zeros_like(n), where=n > 0)[:, None]
+    return t
+
+
+def _sq_dist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Squared distances along the last axis, in one fixed order of operations
+    (the fast path and the reference must round identically)."""
+    d = a - b
+    return d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1] + d[..., 2] * d[..., 2]
+
+
+def _abs_cos(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.abs(a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2])
+
+
+def _limits(thresholds) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Radii (m), squared radii and minimum |cos| of the thresholds."""
+    th = np.asarray(thresholds, dtype=np.float64).reshape(-1, 2)
+    if len(th) == 0 or (th[:, 0] <= 0).any() or (th[:, 1] < 0).any() or (th[:, 1] > 90).any():
+        raise GroomfitError("thresholds must be (mm > 0, 0 <= deg <= 90) pairs")
+    radius = th[:, 0] / 1000.0
+    return radius, radius * radius, np.cos(np.deg2rad(th[:, 1]))
+
+
+def _summary(
+    thresholds, precision: np.ndarray, recall: np.ndarray, chamfer_m: float
+) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for (d, a), p, r in zip(thresholds, precision, recall, strict=True):
+        tag = _tag(d, a)
+        out[f"precision_{tag}"] = float(p)
+        out[f"recall_{tag}"] = float(r)
+        out[f"f1_{tag}"] = float(2 * p * r / (p + r)) if p + r > 0 else 0.0
+    out["chamfer_mm"] = float(chamfer_m * 1000.0)
+    return out
+
+
+# --------------------------------------------------------------------------- fast path
+
+
+def _any_row(a: np.ndarray) -> np.ndarray:
+    """``a.any(axis=1)`` of a narrow ``(s, k)`` bool array, ~10x faster than it."""
+    out = a[:, 0].copy()
+    for j in range(1, a.shape[1]):
+        out |= a[:, j]
+    return out
+
+
+def _inside(dist, r, exact) -> np.ndarray:
+    """``dist <= r`` decided on exact distances: the tree's own distance where it
+    is clear by far more than rounding, ``exact(rows, cols)`` (squared) where not."""
+    out = dist <= r * (1.0 - _MARGIN)
+    unsure = (dist <= r * (1.0 + _MARGIN)) & ~out
+    if unsure.any():
+        rows, cols = np.nonzero(unsure)
+        out[rows, cols] = exact(rows, cols) <= r * r
+    return out
+
+
+def _match(
+    points: np.ndarray,
+    tangents: np.ndarray,
+    order: np.ndarray | None,
+    tree: cKDTree,
+    tref: np.ndarray,
+    thresholds,
+    workers: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Which query points are matched, and their nearest distance.
+
+    Args:
+        points, tangents: ``(n, 3)`` query points and their tangents.
+        order: ``(n',)`` indices of the query points to score, in a spatially
+            coherent order (it makes the tree queries about twice as fast as
+            strand order), or None: all of them, in the order they are.
+        tree, tref: KD-tree over the ``(m, 3)`` reference points and their
+            ``(m, 3)`` tangents.
+
+    Returns:
+        ``(T, n')`` bool, True where a query point has a reference point within
+        threshold t's distance and angle; ``(n',)`` distance (m) to its nearest
+        reference point.
+    """
+    radius, _, cmin = _limits(thresholds)
+    reach = radius * (1.0 + _MARGIN)  # tree radii: candidates only, decided exactly
+    bound = float(reach.max())
+    ref = tree.data
+    m = len(ref)
+    nt = len(radius)
+    n = len(points) if order is None else len(order)
+    hit = np.zeros((nt, n), dtype=bool)
+    nearest = np.empty(n)
+
+    def test(q, tq, dist, idx, open_):
+        """Test candidates ``idx (s, k)`` (``m`` = none) of query points ``q (s, 3)``,
+        for the thresholds ``open_ (s, T)``; returns hits and which stay open."""
+        cos = _abs_cos(tq[:, None], tref[np.minimum(idx, m - 1)])
+
+        def exact(rows, cols):
+            return _sq_dist(q[rows], ref[idx[rows, cols]])
+
+        ok = np.zeros_like(open_)
+        still = np.zeros_like(open_)
+        more = dist[:, -1]  # the k-th neighbour: more may lie beyond it
+        for t in range(nt):
+            ok[:, t] = open_[:, t] & _any_row(_inside(dist, radius[t], exact) & (cos >= cmin[t]))
+            still[:, t] = open_[:, t] & ~ok[:, t] & (more <= reach[t])
+        return ok, still
+
+    def knn(q, k):
+        dist, idx = tree.query(q, k=k, distance_upper_bound=bound)
+        return (dist[:, None], idx[:, None]) if k == 1 else (dist, idx)
+
+    def chunk(s: int) -> None:
+        cut = slice(s, s + _CHUNK)
+        sel = cut if order is None else order[cut]
+        q, tq = points[sel], tangents[sel]
+        # Tiers of k nearest neighbours, each for the points that the previous
+        # one left open at some threshold (the first settles most of them).
+        dist, idx = knn(q, _TIERS[0])
+        nearest[cut] = dist[:, 0]
+        ok, still = test(q, tq, dist, idx, np.ones((len(q), nt), dtype=bool))
+        rows = np.flatnonzero(_any_row(still))
+        for k in _TIERS[1:]:
+            if not len(rows):
+                break
+            dist, idx = knn(q[rows], k)
+            ok_r, still[rows] = test(q[rows], tq[rows], dist, idx, still[rows])
+            ok[rows] |= ok_r
+            rows = rows[_any_row(still[rows])]
+        # Then every point within the radius, for the few points still open.
+        if len(rows):
+            ok[rows] |= _ball(q[rows], tq[rows], still[rows], tree, tref, radius, cmin)
+        hit[:, cut] = ok.T
+
+    # Chunks run in threads: the tree queries and most numpy work release the GIL.
+    with ThreadPoolExecutor(workers) as pool:
+        list(pool.map(chunk, range(0, n, _CHUNK)))
+    far = np.flatnonzero(~np.isfinite(nearest))
+    if len(far):  # nothing within the largest threshold: an unbounded nearest query
+        far_pts = points[far] if order is None else points[order[far]]
+        nearest[far] = tree.query(far_pts, k=1, workers=workers)[0]
+    return hit, nearest
+
+
+def _ball(q, tq, open_, tree, tref, radius, cmin) -> np.ndarray:
+    """``(s, T)`` hits of query points ``q (s, 3)`` at their open thresholds
+    ``open_ (s, T)``, from every reference point within the largest open radius."""
+    ref = tree.data
+    r2 = radius * radius
+    ok = np.zeros_like(open_)
+    step = 1 << 14
+    for b in range(0, len(q), step):
+        qb, tb, ob = q[b : b + step], tq[b : b + step], open_[b : b + step]
+        rad = np.where(ob, radius[None, :] * (1.0 + _MARGIN), 0.0).max(axis=1)
+        lists = tree.query_ball_point(qb, rad, return_sorted=False)
+        lens = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
+        owner = np.repeat(np.arange(len(qb)), lens)
+        cand = np.fromiter(chain.from_iterable(lists), dtype=np.int64, count=int(lens.sum()))
+        d2 = _sq_dist(qb[owner], ref[cand])
+        cos = _abs_cos(tb[owner], tref[cand])
+        for t in range(len(radius)):
+            good = (d2 <= r2[t]) & (cos >= cmin[t]) & ob[owner, t]
+            ok[b + np.unique(owner[good]), t] = True
+    return ok
+
+
+def _workers(workers: int) -> int:
+    if workers == -1:
+        return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    if int(workers) != workers or workers < 1:
+        raise GroomfitError(f"workers must be -1 or a positive integer, not {workers!r}")
+    return int(workers)
+
+
+def _coherent(points: np.ndarray, tangents: np.ndarray, rebuild: bool):
+    """A KD-tree over the points and a spatially coherent order to query them in.
+
+    The order is the tree's leaf order. With ``rebuild`` the points and tangents
+    are sorted into it and the tree is rebuilt over them (fast on sorted points;
+    queries *into* that tree then run a few per cent faster): worth it for the
+    smaller side. Returns (points, tangents, tree, order or None for in order).
+    """
+    # Unbalanced, uncompacted trees build ~1.6x faster and query as fast.
+    tree = cKDTree(points, balanced_tree=False, compact_nodes=False)
+    if not rebuild:
+        return points, tangents, tree, tree.indices
+    points, tangents = points[tree.indices], tangents[tree.indices]
+    return points, tangents, cKDTree(points, balanced_tree=False, compact_nodes=False), None
+
+
+def _subset(n: int, order, max_points: int | None, rng: np.random.Generator):
+    """``order`` (None: all n in order), or a seeded subset of ``max_points`` of it."""
+    if max_points is None or n <= max_points:
+        return order
+    keep = np.sort(rng.choice(n, size=max_points, replace=False))
+    return keep if order is None else order[keep]
+
+
+def scores(
+    pred,
+    gt,
+    *,
+    thresholds: Sequence[tuple[float, float]] = THRESHOLDS,
+    max_points: int | None = None,
+    seed: int = 0,
+    workers: int = -1,
+) -> dict[str, float]:
+    """Point-wise precision/recall/F1 and Chamfer distance of a reconstruction.
+
+    Args:
+        pred: the reconstructed groom: :class:`~prior.strands.Curves`,
+            :class:`~prior.strands.Strands`, an ``(N, L, 3)`` array (numpy or
+            torch) or a sequence of ``(L_i, 3)`` polylines; metres, every strand
+            with >= 2 points.
+        gt: the ground-truth groom, same kinds, same frame.
+        thresholds: (mm, degrees) pairs; default :data:`THRESHOLDS`.
+        max_points: when given, at most this many query points per direction
+            (drawn without replacement, seeded by ``seed``) are scored; the
+            other side is always searched in full, so the result is an unbiased
+            estimate. Default: every point (exact).
+        seed: seed of that subsampling.
+        workers: threads for the neighbour queries (-1: every usable core).
+
+    Returns:
+        ``{"precision_2mm_20deg": ..., "recall_2mm_20deg": ..., "f1_2mm_20deg":
+        ..., (same for the other thresholds), "chamfer_mm": ...}`` (floats;
+        precision/recall/F1 in [0, 1], Chamfer in millimetres), in the order of
+        :func:`metric_keys`. See the module docstring for the definitions.
+    """
+    p_pts, p_cnt = _as_groom(pred, "pred")
+    g_pts, g_cnt = _as_groom(gt, "gt")
+    if max_points is not None and (int(max_points) != max_points or max_points < 1):
+        raise GroomfitError(f"max_points must be a positive integer, not {max_points!r}")
+    _limits(thresholds)
+    workers = _workers(workers)
+    # Matching is by position only, so both sides may be reordered freely.
+    small = len(p_pts) <= len(g_pts)
+    p_pts, p_tan, p_tree, p_ord = _coherent(p_pts, point_tangents(p_pts, p_cnt), small)
+    g_pts, g_tan, g_tree, g_ord = _coherent(g_pts, point_tangents(g_pts, g_cnt), not small)
+    rng = np.random.default_rng(seed)
+    p_ord = _subset(len(p_pts), p_ord, max_points, rng)
+    g_ord = _subset(len(g_pts), g_ord, max_points, rng)
+    hit_p, near_p = _match(p_pts, p_tan, p_ord, g_tree, g_tan, thresholds, workers)
+    hit_g, near_g = _match(g_pts, g_tan, g_ord, p_tree, p_tan, thresholds, workers)
+    chamfer = 0.5 * (near_p.mean() + near_g.mean())
+    return _summary(thresholds, hit_p.mean(axis=1), hit_g.mean(axis=1), chamfer)
+
+
+# --------------------------------------------------------------------------- reference
+
+
+def reference_scores(
+    pred, gt, *, thresholds: Sequence[tuple[float, float]] = THRESHOLDS
+) -> dict[str, float]:
+    """Brute-force :func:`scores` (every pair of points), for tests on small grooms.
+
+    Same inputs and result as :func:`scores` without subsampling; memory and
+    time grow as ``P_pred * P_gt``. It shares :func:`point_tangents` with
+    :func:`scores` (tangents at exactly a threshold angle, e.g. on quantised
+    grids, would otherwise depend on the last bit of the normalisation).
+    """
+    p_pts, p_cnt = _as_groom(pred, "pred")
+    g_pts, g_cnt = _as_groom(gt, "gt")
+    _, r2, cmin = _limits(thresholds)
+    p_tan, g_tan = point_tangents(p_pts, p_cnt), point_tangents(g_pts, g_cnt)
+
+    def one_way(q, tq, r, tr):
+        matched = np.zeros((len(r2), len(q)), dtype=bool)
+        nearest = np.empty(len(q))
+        block = max(1, (1 << 22) // len(r))
+        for s in range(0, len(q), block):
+            d2 = _sq_dist(q[s : s + block, None], r[None])  # (b, m)
+            cos = _abs_cos(tq[s : s + block, None], tr[None])
+            nearest[s : s + block] = np.sqrt(d2.min(axis=1))
+            for t in range(len(r2)):
+                matched[t, s : s + block] = ((d2 <= r2[t]) & (cos >= cmin[t])).any(axis=1)
+        return matched, nearest
+
+    hit_p, near_p = one_way(p_pts, p_tan, g_pts, g_tan)
+    hit_g, near_g = one_way(g_pts, g_tan, p_pts, p_tan)
+    chamfer = 0.5 * (near_p.mean() + near_g.mean())
+    return _summary(thresholds, hit_p.mean(axis=1), hit_g.mean(axis=1), chamfer)
