@@ -8,10 +8,30 @@ import json
 import sys
 from importlib.metadata import PackageNotFoundError, version
 
-from apps import cmd_convert, cmd_dataset, cmd_eval, cmd_head, cmd_sample, cmd_synth, cmd_train
+from apps import (
+    cmd_convert,
+    cmd_dataset,
+    cmd_eval,
+    cmd_head,
+    cmd_orient,
+    cmd_render,
+    cmd_sample,
+    cmd_synth,
+    cmd_train,
+)
 from prior import GroomfitError
 
-COMMANDS = (cmd_head, cmd_convert, cmd_synth, cmd_dataset, cmd_train, cmd_sample, cmd_eval)
+COMMANDS = (
+    cmd_head,
+    cmd_convert,
+    cmd_synth,
+    cmd_dataset,
+    cmd_train,
+    cmd_sample,
+    cmd_eval,
+    cmd_orient,
+    cmd_render,
+)
 
 
 def _version() -> str:

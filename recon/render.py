@@ -1,0 +1,727 @@
+"""Synthetic captures: render a groom on a head into a folder of photos.
+
+The output is what a capture team would hand groomfit, plus the truth:
+
+```
+CAPTURE/
+  images/view_000.png ...     RGB renders (8-bit sRGB)
+  masks/view_000.png ...      hair masks (255 = hair)
+  sparse/0/                   COLMAP model (pycolmap): cameras, images, sparse points
+  gt/groom.<ext>              the ground-truth groom, in the capture frame
+  gt/orient/<stem>_orient.npy ground-truth 2D orientation (float32 H x W, radians in
+                              [0, pi), NaN where no hair is visible)
+  gt/orient/<stem>_conf.npy   coverage x coherence of the visible hair, in [0, 1]
+  gt/head_transform.json      template-head -> capture similarity ({"matrix": 4x4})
+  gt/render.json              the render settings
+```
+
+How a view is made (everything on the CPU in torch, no GL):
+
+- the head mesh is rasterised into a depth buffer (:func:`rasterize_triangles`);
+- strands are cut into sub-pixel samples along their projected polylines and
+  z-buffered against each other and the head (:func:`splat_polylines`); the
+  nearest sample per pixel wins, so hair and head occlude properly;
+- the winning samples are shaded: per-strand albedo jitter, a Kajiya-Kay
+  diffuse + two specular lobes along the strand tangent, and light
+  transmittance through the hair from deep shadow maps (a key-light map for
+  self-shadowing, a few sky directions for ambient occlusion);
+- the head is Lambert-shaded skin that receives the hair's shadow;
+- everything is rendered at ``supersample`` times the size and averaged down,
+  then a little sensor noise is added.
+
+Ground-truth orientation is the projected tangent of the visible samples,
+averaged in doubled-angle space over the supersamples.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from prior import GroomfitError
+from prior.strands import Curves, Strands
+from recon.camera import Camera, orbit_cameras, write_colmap
+
+__all__ = [
+    "RenderConfig",
+    "RenderedView",
+    "Scene",
+    "rasterize_triangles",
+    "splat_polylines",
+    "render_view",
+    "render_capture",
+    "random_similarity",
+]
+
+
+@dataclass
+class RenderConfig:
+    """Settings of a synthetic capture (the defaults are the benchmark's)."""
+
+    views: int = 16
+    size: int = 512  # square images, pixels
+    elevations_deg: tuple[float, ...] = (-10.0, 20.0, 50.0)  # camera rings
+    distance: float = 0.85  # camera distance to the look-at point, metres
+    target: tuple[float, float, float] = (0.0, -0.05, 0.0)  # look-at point, head frame
+    fov_deg: float = 30.0
+    supersample: int = 2  # render at this factor, then average down
+    hair_albedo: tuple[float, float, float] = (0.16, 0.085, 0.045)  # linear RGB, mid brown
+    albedo_jitter: float = 0.15  # per-strand log-normal brightness spread
+    clump_jitter: float = 0.45  # the same for clumps of neighbouring roots (visible wisps)
+    clump_size: float = 0.005  # metres: roots closer than about this share a clump
+    hue_jitter: float = 0.06  # per-strand, per-channel spread
+    skin_albedo: tuple[float, float, float] = (0.62, 0.42, 0.33)
+    background: tuple[float, float, float] = (0.42, 0.44, 0.47)  # linear RGB backdrop
+    light_dir: tuple[float, float, float] = (0.45, 0.75, 0.5)  # towards the key light
+    light_intensity: float = 2.6
+    ambient: float = 0.55
+    specular: float = 0.35  # primary (white) lobe strength
+    shininess: float = 60.0
+    secondary: float = 0.5  # secondary (coloured) lobe strength, relative
+    shadow_tau: float = 0.004  # metres of hair in which light falls to 1/e
+    noise: float = 0.01  # sensor noise std of the 8-bit image (0-1 scale)
+    seed: int = 0
+
+
+@dataclass
+class RenderedView:
+    """One rendered view.
+
+    Attributes:
+        image: ``(H, W, 3)`` uint8 sRGB.
+        mask: ``(H, W)`` bool hair mask.
+        orient: ``(H, W)`` float32 radians in [0, pi), NaN where no hair shows.
+        conf: ``(H, W)`` float32 coverage x coherence in [0, 1].
+        hair_points: ``(P, 3)`` world points of visible hair (a sample).
+        head_points: ``(Q, 3)`` world points of visible skin (a sample).
+    """
+
+    image: np.ndarray
+    mask: np.ndarray
+    orient: np.ndarray
+    conf: np.ndarray
+    hair_points: np.ndarray
+    head_points: np.ndarray
+
+
+@dataclass
+class Scene:
+    """A groom and a head mesh in one world frame, with per-point shading
+    terms precomputed (they do not depend on the view).
+
+    Attributes:
+        points: ``(N, L, 3)`` strand points, metres.
+        vertices, faces: head mesh ``(V, 3)`` float, ``(F, 3)`` int.
+        albedo: ``(N, L, 3)`` linear hair albedo.
+        key_light: ``(N, L)`` transmittance of the key light at each point.
+        sky: ``(N, L)`` ambient visibility at each point.
+        vertex_normals: ``(V, 3)`` unit normals of the head mesh.
+        head_key_light: ``(V,)`` key-light transmittance at head vertices.
+        head_sky: ``(V,)`` ambient visibility at head vertices.
+        closed_head: the mesh is a closed, consistently wound volume (back
+            faces can be culled).
+    """
+
+    points: torch.Tensor
+    vertices: torch.Tensor
+    faces: torch.Tensor
+    albedo: torch.Tensor
+    key_light: torch.Tensor
+    sky: torch.Tensor
+    vertex_normals: torch.Tensor
+    head_key_light: torch.Tensor
+    head_sky: torch.Tensor
+    closed_head: bool
+    config: RenderConfig = field(default_factory=RenderConfig)
+
+
+# ----------------------------------------------------------------------------- rasterisation
+
+
+def _pack(depth: torch.Tensor, index: torch.Tensor, near: float, far: float) -> torch.Tensor:
+    """int64 keys whose order is the depth order; the low 36 bits carry ``index``."""
+    q = ((depth - near) / (far - near)).clamp(0, 1) * (2**26 - 1)
+    return (q.to(torch.int64) << 36) | index
+
+
+def _unpack_index(key: torch.Tensor) -> torch.Tensor:
+    return key & (2**36 - 1)
+
+
+_EMPTY = torch.iinfo(torch.int64).max
+
+
+def _barycentric(tri: torch.Tensor, px: torch.Tensor, py: torch.Tensor):
+    """Barycentric weights of pixel centres ``(px, py)`` in screen triangles
+    ``tri (..., 3, 3)`` (u, v, depth); also the signed double area."""
+    a, b, c = tri[..., 0, :], tri[..., 1, :], tri[..., 2, :]
+    area = (b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1]) - (b[..., 1] - a[..., 1]) * (
+        c[..., 0] - a[..., 0]
+    )
+    safe = torch.where(area.abs() > 1e-12, area, torch.ones_like(area))
+    w0 = ((b[..., 0] - px) * (c[..., 1] - py) - (b[..., 1] - py) * (c[..., 0] - px)) / safe
+    w1 = ((c[..., 0] - px) * (a[..., 1] - py) - (c[..., 1] - py) * (a[..., 0] - px)) / safe
+    return torch.stack([w0, w1, 1 - w0 - w1], dim=-1), area
+
+
+def rasterize_triangles(
+    uvz: torch.Tensor,
+    faces: torch.Tensor,
+    height: int,
+    width: int,
+    *,
+    cull_backfaces: bool = False,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Z-buffer a triangle mesh.
+
+    Args:
+        uvz: ``(V, 3)`` vertices in pixels (u, v; centres at integers) and depth.
+        faces: ``(F, 3)`` int64 vertex indices.
+        height, width: image size.
+        cull_backfaces: skip triangles facing away (only for closed meshes with
+            outward, consistent winding).
+
+    Returns:
+        ``depth (H, W)`` (inf where empty), ``face (H, W)`` int64 (-1 where
+        empty) and ``bary (H, W, 3)`` perspective-correct barycentric weights of
+        the visible face. A pixel is covered when its centre lies in the
+        triangle; triangles with a vertex behind the camera are dropped.
+    """
+    if uvz.ndim != 2 or uvz.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3:
+        raise ValueError("uvz must be (V, 3) and faces (F, 3)")
+    tri = uvz[faces]  # (F, 3, 3)
+    keep = (tri[:, :, 2] > 1e-4).all(1)
+    lo = tri[:, :, :2].amin(1).ceil()  # first pixel centre inside the box
+    hi = tri[:, :, :2].amax(1).floor()
+    lo = torch.maximum(lo, torch.zeros_like(lo))
+    hi = torch.minimum(hi, torch.tensor([width - 1.0, height - 1.0], dtype=hi.dtype))
+    keep &= (hi >= lo).all(1)
+    if cull_backfaces:
+        _, area = _barycentric(tri, tri[:, 0, 0], tri[:, 0, 1])
+        keep &= area < 0  # outward winding looks clockwise in an image with y down
+    fid = torch.nonzero(keep).squeeze(1)
+    zbuf = torch.full((height * width,), _EMPTY, dtype=torch.int64)
+    depth = torch.full((height * width,), float("inf"), dtype=uvz.dtype)
+    bary_out = torch.zeros(height * width, 3, dtype=uvz.dtype)
+    if len(fid) == 0:
+        face = torch.full((height, width), -1, dtype=torch.int64)
+        return depth.reshape(height, width), face, bary_out.reshape(height, width, 3)
+    near = float(tri[fid, :, 2].min())
+    far = float(tri[fid, :, 2].max()) + 1e-6
+    span = (hi[fid] - lo[fid] + 1).to(torch.int64)  # (F', 2) pixels per axis
+    count = span[:, 0] * span[:, 1]
+    for part in torch.split(torch.arange(len(fid)), 200_000):
+        owner = torch.repeat_interleave(part, count[part])
+        first = torch.cumsum(count[part], 0) - count[part]
+        k = torch.arange(len(owner)) - torch.repeat_interleave(first, count[part])
+        sw = span[owner, 0]
+        px = lo[fid[owner], 0] + (k % sw).to(uvz.dtype)
+        py = lo[fid[owner], 1] + (k // sw).to(uvz.dtype)
+        t = tri[fid[owner]]
+        w, area = _barycentric(t, px, py)
+        inside = (w >= 0).all(1) & (area.abs() > 1e-12)
+        # perspective-correct depth: interpolate 1/z
+        z = 1.0 / (w / t[..., 2]).sum(1).clamp(min=1e-9)
+        cell = (py.long() * width + px.long())[inside]
+        zbuf.scatter_reduce_(0, cell, _pack(z[inside], fid[owner][inside], near, far), "amin")
+    hit = zbuf != _EMPTY
+    face = torch.where(hit, _unpack_index(zbuf), torch.full_like(zbuf, -1))
+    # exact depth and weights of the winning face at the pixel centre (keys are quantised)
+    cells = torch.nonzero(hit).squeeze(1)
+    t = tri[face[cells]]
+    w, _ = _barycentric(t, (cells % width).to(uvz.dtype), (cells // width).to(uvz.dtype))
+    inv = w / t[..., 2]
+    depth[cells] = 1.0 / inv.sum(1)
+    bary_out[cells] = inv * depth[cells, None]
+    return (
+        depth.reshape(height, width),
+        face.reshape(height, width),
+        bary_out.reshape(height, width, 3),
+    )
+
+
+def splat_polylines(
+    uvz: torch.Tensor,
+    height: int,
+    width: int,
+    *,
+    occluder: torch.Tensor | None = None,
+    step: float = 0.8,
+    chunk_segments: int = 150_000,
+    tile: int = 16,
+) -> torch.Tensor:
+    """Z-buffer polylines as 1-pixel-wide lines.
+
+    Every segment is cut into samples at most ``step`` pixels apart; each
+    sample covers the pixel it falls in; the nearest sample wins.
+
+    Segments are drawn front to back in chunks; after each chunk, tiles of
+    ``tile``² pixels that are fully covered remember their farthest depth, and
+    later segments lying entirely behind every tile they touch are skipped
+    (most of a dense groom is hidden, so this saves most of the work without
+    changing the result).
+
+    Args:
+        uvz: ``(N, L, 3)`` polyline points in pixels (u, v) and depth.
+        occluder: optional ``(H, W)`` depth (inf = empty) that hides samples
+            behind it (the head); samples must be 0.2 mm in front of it.
+
+    Returns:
+        ``(H, W)`` int64: the winning sample per pixel as
+        ``segment_index * 256 + t_quantised`` (segment ``i * (L-1) + j`` of
+        polyline ``i``; ``t`` in 0..255 along it), or -1 where empty or where
+        the occluder is nearest.
+    """
+    if uvz.ndim != 3 or uvz.shape[-1] != 3 or uvz.shape[1] < 2:
+        raise ValueError(f"uvz must be (N, L >= 2, 3), got {tuple(uvz.shape)}")
+    a = uvz[:, :-1].reshape(-1, 3)
+    b = uvz[:, 1:].reshape(-1, 3)
+    lo = torch.minimum(a, b)
+    hi = torch.maximum(a, b)
+    valid = (lo[:, 2] > 1e-4) & torch.isfinite(a).all(1) & torch.isfinite(b).all(1)
+    valid &= (hi[:, 0] >= -0.5) & (hi[:, 1] >= -0.5) & (lo[:, 0] < width) & (lo[:, 1] < height)
+    seg = torch.nonzero(valid).squeeze(1)
+    empty = torch.full((height, width), -1, dtype=torch.int64)
+    if len(seg) == 0:
+        return empty
+    near, far = float(lo[seg, 2].min()), float(hi[seg, 2].max()) + 1e-6
+    occ_mark = 2**36 - 1
+    trash = height * width  # out-of-image samples land here
+    zbuf = torch.full((height * width + 1,), _EMPTY, dtype=torch.int64)
+    if occluder is not None:
+        occ = occluder.reshape(-1).to(uvz.dtype) - 2e-4
+        has = torch.isfinite(occ)
+        if has.any():  # the key's depth range must hold the occluder too
+            near = min(near, float(occ[has].min()))
+            far = max(far, float(occ[has].max()) + 1e-6)
+        zbuf[:-1][has] = _pack(
+            occ[has], torch.full_like(occ[has], occ_mark, dtype=torch.int64), near, far
+        )
+    seg = seg[torch.argsort(lo[seg, 2])]  # front to back
+    th, tw = -(-height // tile), -(-width // tile)
+    pad_h, pad_w = th * tile - height, tw * tile - width
+    tile_far = None
+    for part in torch.split(seg, chunk_segments):
+        if tile_far is not None:
+            # skip segments behind every (full) tile their bounding box touches
+            # tiles of the pixels the samples round to (rounding can cross a tile edge)
+            tx0 = torch.div(lo[part, 0].round().clamp(0, width - 1), tile, rounding_mode="floor")
+            tx1 = torch.div(hi[part, 0].round().clamp(0, width - 1), tile, rounding_mode="floor")
+            ty0 = torch.div(lo[part, 1].round().clamp(0, height - 1), tile, rounding_mode="floor")
+            ty1 = torch.div(hi[part, 1].round().clamp(0, height - 1), tile, rounding_mode="floor")
+            tx0, tx1, ty0, ty1 = (x.long() for x in (tx0, tx1, ty0, ty1))
+            small = (tx1 - tx0 <= 1) & (ty1 - ty0 <= 1)
+            behind = torch.stack(
+                [tile_far[ty0, tx0], tile_far[ty0, tx1], tile_far[ty1, tx0], tile_far[ty1, tx1]]
+            ).amax(0)
+            # the segment's nearest quantised depth, one level of slack for rounding;
+            # strictly behind, so ties are still drawn
+            zq = (((lo[part, 2] - near) / (far - near)).clamp(0, 1) * (2**26 - 1)).floor()
+            part = part[~(small & (zq - 1 > behind))]
+            if len(part) == 0:
+                continue
+        pa, pb = a[part], b[part]
+        delta = pb - pa
+        length = delta[:, :2].abs().amax(1)  # Chebyshev length: no gaps at step <= 1
+        count = torch.clamp(torch.ceil(length / step), 1, 4096).to(torch.int64)
+        owner = torch.repeat_interleave(torch.arange(len(part)), count)
+        first = torch.cumsum(count, 0) - count
+        k = (torch.arange(len(owner)) - first[owner]).to(uvz.dtype)
+        inv = 1.0 / count.to(uvz.dtype)
+        t = (k + 0.5) * inv[owner]
+        p = torch.addcmul(pa[owner], delta[owner], t[:, None])
+        u = torch.round(p[:, 0]).to(torch.int64)
+        v = torch.round(p[:, 1]).to(torch.int64)
+        cell = v * width + u
+        outside = (u < 0) | (u >= width) | (v < 0) | (v >= height)
+        cell.masked_fill_(outside, trash)
+        ident = part[owner] * 256 + (t * 255.999).to(torch.int64)
+        zbuf.scatter_reduce_(0, cell, _pack(p[:, 2], ident, near, far), reduce="amin")
+        depth_q = (zbuf[:-1] >> 36).to(torch.float32)  # _EMPTY decodes beyond any depth
+        depth_q = torch.nn.functional.pad(
+            depth_q.reshape(1, height, width), (0, pad_w, 0, pad_h), value=float(2**27)
+        )
+        tile_far = torch.nn.functional.max_pool2d(depth_q[None], tile)[0, 0]
+    index = _unpack_index(zbuf[:-1])
+    hair = (zbuf[:-1] != _EMPTY) & (index != occ_mark)
+    return torch.where(hair, index, empty.reshape(-1)).reshape(height, width)
+
+
+# ----------------------------------------------------------------------------- shading terms
+
+
+def _light_basis(direction: np.ndarray) -> np.ndarray:
+    d = direction / np.linalg.norm(direction)
+    helper = np.array([0.0, 0.0, 1.0]) if abs(d[1]) > 0.9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(helper, d)
+    x /= np.linalg.norm(x)
+    y = np.cross(d, x)
+    return np.stack([x, y, d])  # rows: image x, image y, towards the light
+
+
+def _transmittance(
+    points: torch.Tensor, queries: torch.Tensor, direction, tau: float, res: int = 320
+) -> torch.Tensor:
+    """Deep-shadow transmittance ``exp(-hair_depth / tau)`` at ``queries (Q, 3)``
+    for light coming from ``direction``, with the hair ``points (P, 3)`` as
+    occluders: the depth is measured from the first hair sample the light
+    meets in an orthographic shadow map of ``res``² cells."""
+    basis = torch.as_tensor(_light_basis(np.asarray(direction, np.float64)), dtype=points.dtype)
+    lp = points @ basis.T
+    lq = queries @ basis.T
+    lo = torch.minimum(lp[:, :2].amin(0), lq[:, :2].amin(0))
+    hi = torch.maximum(lp[:, :2].amax(0), lq[:, :2].amax(0))
+    cell_size = float((hi - lo).max()) / (res - 1) + 1e-9
+
+    def cells(x):
+        ij = torch.clamp(((x[:, :2] - lo) / cell_size).round().long(), 0, res - 1)
+        return ij[:, 1] * res + ij[:, 0]
+
+    top = torch.full((res * res,), -float("inf"), dtype=points.dtype)
+    top.scatter_reduce_(0, cells(lp), lp[:, 2], reduce="amax")  # nearest the light
+    # a 3x3 max keeps sparse strands from leaking light through empty cells
+    top = torch.nn.functional.max_pool2d(top.reshape(1, 1, res, res), 3, 1, 1).reshape(-1)
+    # percentage-closer filtering over a 3x3 cell neighbourhood softens the edges
+    grid = top.reshape(res, res)
+    ij = torch.clamp(((lq[:, :2] - lo) / cell_size).round().long(), 0, res - 1)
+    out = torch.zeros(len(lq), dtype=points.dtype)
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            near = grid[(ij[:, 1] + di).clamp(0, res - 1), (ij[:, 0] + dj).clamp(0, res - 1)]
+            depth = (near - lq[:, 2]).clamp(min=0)
+            depth = torch.where(torch.isfinite(depth), depth, torch.zeros_like(depth))
+            out += torch.exp(-depth / tau)
+    return out / 9
+
+
+_SKY = ((0.0, 1.0, 0.0), (0.7, 0.5, 0.5), (-0.7, 0.5, 0.5), (0.7, 0.5, -0.5), (-0.7, 0.5, -0.5))
+
+
+def make_scene(strands: torch.Tensor, head_mesh, config: RenderConfig | None = None) -> Scene:
+    """Precompute the view-independent shading of ``strands (N, L, 3)`` on
+    ``head_mesh`` (a ``trimesh.Trimesh``; one world frame, metres)."""
+    cfg = config or RenderConfig()
+    pts = torch.as_tensor(strands, dtype=torch.float32)
+    if pts.ndim != 3 or pts.shape[-1] != 3 or pts.shape[1] < 2:
+        raise GroomfitError(f"strands must be (N, L >= 2, 3), got {tuple(pts.shape)}")
+    if not torch.isfinite(pts).all():
+        raise GroomfitError("the groom has non-finite points")
+    verts = torch.as_tensor(np.asarray(head_mesh.vertices), dtype=torch.float32)
+    rng = np.random.default_rng(cfg.seed)
+    n, length, _ = pts.shape
+    base = torch.tensor(cfg.hair_albedo, dtype=torch.float32)
+    # clumps: roots hashed into a jittered grid of clump_size cells share a brightness,
+    # which gives the stripe texture at the few-pixel scale real hair shows
+    roots = pts[:, 0].numpy().astype(np.float64)
+    cell = np.floor(roots / cfg.clump_size + rng.uniform(0, 1, size=3)).astype(np.int64)
+    _, clump = np.unique(cell, axis=0, return_inverse=True)
+    clump_value = rng.normal(0, cfg.clump_jitter, size=int(clump.max()) + 1)[clump.reshape(-1)]
+    log_bright = rng.normal(0, cfg.albedo_jitter, size=n) + clump_value
+    bright = torch.from_numpy(np.exp(log_bright)).float().reshape(n, 1, 1)
+    hue = torch.from_numpy(1 + rng.normal(0, cfg.hue_jitter, size=(n, 1, 3))).float()
+    along = torch.linspace(0, 1, length)[None, :, None]
+    albedo = base * bright * hue * (1 + 0.35 * along)  # tips a little lighter
+    flat = pts.reshape(-1, 3)
+    occluders = flat[:: max(1, len(flat) // 1_500_000)]
+    key = _transmittance(occluders, flat, cfg.light_dir, cfg.shadow_tau).reshape(n, length)
+    head_key = _transmittance(occluders, verts, cfg.light_dir, cfg.shadow_tau)
+    sky = torch.zeros(n * length)
+    head_sky = torch.zeros(len(verts))
+    for d in _SKY:
+        sky += _transmittance(occluders, flat, d, cfg.shadow_tau * 3, res=160)
+        head_sky += _transmittance(occluders, verts, d, cfg.shadow_tau * 3, res=160)
+    return Scene(
+        points=pts,
+        vertices=verts,
+        faces=torch.as_tensor(np.asarray(head_mesh.faces), dtype=torch.int64),
+        albedo=albedo,
+        key_light=key,
+        sky=(sky / len(_SKY)).reshape(n, length),
+        vertex_normals=torch.tensor(np.array(head_mesh.vertex_normals), dtype=torch.float32),
+        head_key_light=head_key,
+        head_sky=head_sky / len(_SKY),
+        closed_head=bool(head_mesh.is_volume),
+        config=cfg,
+    )
+
+
+# ----------------------------------------------------------------------------- views
+
+
+def _project(points: torch.Tensor, camera: Camera) -> torch.Tensor:
+    """``(..., 3)`` world -> ``(..., 3)`` (u, v, depth); pinhole cameras only."""
+    K = torch.as_tensor(camera.K, dtype=points.dtype)
+    R = torch.as_tensor(camera.R, dtype=points.dtype)
+    t = torch.as_tensor(camera.t, dtype=points.dtype)
+    cam = points @ R.T + t
+    z = cam[..., 2:3]
+    uv = (cam[..., :2] / z.clamp(min=1e-6)) @ K[:2, :2].T + K[:2, 2]
+    return torch.cat([uv, z], dim=-1)
+
+
+def _srgb(linear: torch.Tensor) -> torch.Tensor:
+    x = linear.clamp(0, 1)
+    return torch.where(x <= 0.0031308, 12.92 * x, 1.055 * x.pow(1 / 2.4) - 0.055)
+
+
+def render_view(scene: Scene, camera: Camera, view_seed: int = 0) -> RenderedView:
+    """Render ``scene`` from ``camera`` (pinhole, any size)."""
+    if not camera.is_pinhole:
+        raise GroomfitError("the renderer draws pinhole cameras only")
+    cfg = scene.config
+    ss = max(1, int(cfg.supersample))
+    cam = camera.scaled(ss) if ss > 1 else camera
+    H, W = cam.height, cam.width
+    centre = torch.as_tensor(camera.center, dtype=torch.float32)
+    light = torch.tensor(cfg.light_dir, dtype=torch.float32)
+    light = light / light.norm()
+
+    # head
+    head_uvz = _project(scene.vertices, cam)
+    head_depth, head_face, head_bary = rasterize_triangles(
+        head_uvz, scene.faces, H, W, cull_backfaces=scene.closed_head
+    )
+
+    # hair
+    n, length, _ = scene.points.shape
+    hair_uvz = _project(scene.points, cam)
+    winner = splat_polylines(hair_uvz, H, W, occluder=head_depth)
+
+    colour = torch.empty(H * W, 3)
+    colour[:] = torch.tensor(cfg.background)
+    # a soft vertical gradient so the backdrop is not flat
+    rows = torch.arange(H * W) // W
+    colour *= (1.08 - 0.16 * rows.float() / H)[:, None]
+
+    # skin: Lambert with the hair's shadow and a sky term
+    hf = head_face.reshape(-1)
+    head_px = torch.nonzero(hf >= 0).squeeze(1)
+    corners = scene.faces[hf[head_px]]  # (P, 3)
+    bary = head_bary.reshape(-1, 3)[head_px]
+
+    def on_head(values: torch.Tensor) -> torch.Tensor:
+        return (values[corners] * bary.reshape(-1, 3, *([1] * (values.ndim - 1)))).sum(1)
+
+    normal = torch.nn.functional.normalize(on_head(scene.vertex_normals), dim=1)
+    shadow = on_head(scene.head_key_light)
+    lam = (normal * light).sum(1).clamp(min=0)
+    skin = torch.tensor(cfg.skin_albedo)
+    sky_skin = (0.6 + 0.4 * normal[:, 1]) * (0.4 + 0.6 * on_head(scene.head_sky))
+    colour[head_px] = (
+        skin * (cfg.light_intensity * 0.5 * lam * shadow + cfg.ambient * 0.9 * sky_skin)[:, None]
+    )
+
+    # hair: Kajiya-Kay with deep-shadow transmittance
+    wf = winner.reshape(-1)
+    hair_px = torch.nonzero(wf >= 0).squeeze(1)
+    seg = wf[hair_px] // 256
+    t = ((wf[hair_px] % 256).float() + 0.5) / 256
+    si, sj = seg // (length - 1), seg % (length - 1)
+    p0, p1 = scene.points[si, sj], scene.points[si, sj + 1]
+    pos = p0 + (p1 - p0) * t[:, None]
+    tangent = torch.nn.functional.normalize(p1 - p0, dim=1)
+    view = torch.nn.functional.normalize(centre - pos, dim=1)
+
+    def lerp(a: torch.Tensor) -> torch.Tensor:
+        return a[si, sj] * (1 - t[:, None]) + a[si, sj + 1] * t[:, None]
+
+    albedo = lerp(scene.albedo)
+    key = lerp(scene.key_light[..., None])[:, 0]
+    sky = lerp(scene.sky[..., None])[:, 0]
+    tl = (tangent * light).sum(1)
+    diffuse = (1 - tl**2).clamp(min=0).sqrt()
+    half = torch.nn.functional.normalize(light + view, dim=1)
+    # primary lobe shifted towards the tip, secondary towards the root (Marschner-ish R/TRT)
+    outward = torch.nn.functional.normalize(pos - pos.mean(0), dim=1)
+    t1 = torch.nn.functional.normalize(tangent + 0.12 * outward, dim=1)
+    t2 = torch.nn.functional.normalize(tangent - 0.2 * outward, dim=1)
+    s1 = (1 - (t1 * half).sum(1) ** 2).clamp(min=0).pow(cfg.shininess / 2)
+    s2 = (1 - (t2 * half).sum(1) ** 2).clamp(min=0).pow(cfg.shininess / 6)
+    facing = (light * view).sum(1).add(1).mul(0.5).clamp(min=0.2)
+    tint = albedo / albedo.amax(1, keepdim=True)
+    lit = cfg.light_intensity * key[:, None]
+    direct = lit * (
+        albedo * diffuse[:, None]
+        + cfg.specular * (facing * s1)[:, None]
+        + cfg.specular * cfg.secondary * s2[:, None] * tint
+    )
+    ambient = albedo * (cfg.ambient * (0.25 + 0.75 * sky))[:, None]
+    colour[hair_px] = direct + ambient
+
+    # ground-truth orientation of the visible samples, and coverage
+    uv0 = hair_uvz[si, sj, :2]
+    uv1 = hair_uvz[si, sj + 1, :2]
+    d = uv1 - uv0
+    theta2 = 2 * torch.atan2(d[:, 1], d[:, 0])
+    vec = torch.zeros(H * W, 3)
+    vec[hair_px, 0] = torch.cos(theta2)
+    vec[hair_px, 1] = torch.sin(theta2)
+    vec[hair_px, 2] = 1.0
+
+    def down(x: torch.Tensor, c: int) -> torch.Tensor:
+        img = x.reshape(1, H, W, c).permute(0, 3, 1, 2)
+        return torch.nn.functional.avg_pool2d(img, ss)[0].permute(1, 2, 0)
+
+    lin = down(colour, 3) if ss > 1 else colour.reshape(H, W, 3)
+    acc = down(vec, 3) if ss > 1 else vec.reshape(H, W, 3)
+    rng = np.random.default_rng([cfg.seed, view_seed])
+    # sensor noise after the tone curve, as in an 8-bit photo (in linear space it
+    # would swamp the shadows)
+    noise = torch.from_numpy(rng.normal(0, cfg.noise, size=lin.shape)).float()
+    image = ((_srgb(lin) + noise) * 255 + 0.5).clamp(0, 255).to(torch.uint8).numpy()
+    coverage = acc[..., 2]
+    mask = (coverage >= 0.5).numpy()
+    resultant = torch.sqrt(acc[..., 0] ** 2 + acc[..., 1] ** 2) / coverage.clamp(min=1e-9)
+    orient = torch.remainder(0.5 * torch.atan2(acc[..., 1], acc[..., 0]), np.pi)
+    orient = torch.where(coverage > 0, orient, torch.full_like(orient, float("nan")))
+    conf = (coverage * resultant).clamp(0, 1)
+
+    # samples of the visible surfaces for a sparse SfM-like point cloud
+    pick = rng.choice(len(pos), size=min(400, len(pos)), replace=False) if len(pos) else []
+    hair_points = pos[pick].numpy().astype(np.float64)
+    head_pts = np.zeros((0, 3))
+    if len(head_px):
+        pick = rng.choice(len(head_px), size=min(400, len(head_px)), replace=False)
+        px = head_px[pick]
+        u = (px % W).float()
+        v = (px // W).float()
+        z = head_depth.reshape(-1)[px]
+        Kinv = torch.linalg.inv(torch.as_tensor(cam.K, dtype=torch.float32))
+        rays = torch.stack([u, v, torch.ones_like(u)], 1) @ Kinv.T
+        cam_pts = rays * z[:, None]
+        R = torch.as_tensor(cam.R, dtype=torch.float32)
+        tt = torch.as_tensor(cam.t, dtype=torch.float32)
+        head_pts = ((cam_pts - tt) @ R).numpy().astype(np.float64)
+    return RenderedView(
+        image=image,
+        mask=mask,
+        orient=orient.numpy().astype(np.float32),
+        conf=conf.numpy().astype(np.float32),
+        hair_points=hair_points,
+        head_points=head_pts,
+    )
+
+
+# ----------------------------------------------------------------------------- captures
+
+
+def random_similarity(seed: int) -> np.ndarray:
+    """A random ``(4, 4)`` similarity: rotation up to 20 deg about a random
+    axis, scale 0.7-1.3, translation up to 10 cm per axis."""
+    rng = np.random.default_rng(seed)
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    angle = np.radians(rng.uniform(-20, 20))
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    R = np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
+    m = np.eye(4)
+    m[:3, :3] = rng.uniform(0.7, 1.3) * R
+    m[:3, 3] = rng.uniform(-0.1, 0.1, size=3)
+    return m
+
+
+def render_capture(
+    groom: Curves | Path | str,
+    out_dir: Path | str,
+    config: RenderConfig | None = None,
+    *,
+    head_mesh=None,
+    frame: np.ndarray | None = None,
+    sfm_noise: float = 0.001,
+    progress: bool = False,
+) -> list[Camera]:
+    """Render ``groom`` on a head into a capture folder (layout: module doc).
+
+    Args:
+        groom: a :class:`Curves` or a groom file (any groomfit format), head frame.
+        out_dir: the capture folder (created; existing render outputs are replaced).
+        config: render settings.
+        head_mesh: a ``trimesh.Trimesh`` in the groom's frame (default: the template head).
+        frame: optional ``(4, 4)`` similarity from the head frame to the capture
+            frame (SfM frames are arbitrary); identity by default.
+        sfm_noise: std (metres, head frame) of the noise on the sparse points.
+        progress: show a progress bar.
+
+    Returns:
+        the cameras, in the capture frame.
+    """
+    from prior.formats import read_curves, write_curves
+
+    cfg = config or RenderConfig()
+    src_path = None
+    if not isinstance(groom, Curves):
+        src_path = Path(groom)
+        groom = read_curves(src_path)
+    if len(groom) == 0:
+        raise GroomfitError("the groom has no strands")
+    strands = Strands.from_curves(groom).points
+    if head_mesh is None:
+        from prior.head import template_head
+
+        head_mesh = template_head().mesh
+    m = np.eye(4) if frame is None else np.asarray(frame, dtype=np.float64)
+    if m.shape != (4, 4) or not np.isfinite(m).all():
+        raise GroomfitError("frame must be a finite 4x4 matrix")
+    scale = float(np.cbrt(np.linalg.det(m[:3, :3])))
+    if scale <= 0 or not np.allclose(m[:3, :3] @ m[:3, :3].T, scale**2 * np.eye(3), atol=1e-6):
+        raise GroomfitError("frame must be a similarity (rotation x uniform scale + translation)")
+
+    scene = make_scene(strands, head_mesh, cfg)
+    cameras = orbit_cameras(
+        cfg.views,
+        cfg.size,
+        target=cfg.target,
+        distance=cfg.distance,
+        elevations_deg=cfg.elevations_deg,
+        fov_deg=cfg.fov_deg,
+        seed=cfg.seed,
+    )
+    out = Path(out_dir)
+    for sub in ("images", "masks", "sparse", "gt"):
+        if (out / sub).exists():
+            shutil.rmtree(out / sub)
+    (out / "images").mkdir(parents=True)
+    (out / "masks").mkdir()
+    (out / "gt" / "orient").mkdir(parents=True)
+
+    rng = np.random.default_rng([cfg.seed, 7])
+    sparse = []
+    for i, cam in enumerate(tqdm(cameras, desc="render", unit="view", disable=not progress)):
+        view = render_view(scene, cam, view_seed=i)
+        stem = cam.stem
+        cv2.imwrite(str(out / "images" / f"{stem}.png"), view.image[..., ::-1])
+        cv2.imwrite(str(out / "masks" / f"{stem}.png"), view.mask.astype(np.uint8) * 255)
+        np.save(out / "gt" / "orient" / f"{stem}_orient.npy", view.orient)
+        np.save(out / "gt" / "orient" / f"{stem}_conf.npy", view.conf)
+        sparse += [view.head_points, view.hair_points]
+    pts = np.concatenate(sparse) if sparse else np.zeros((0, 3))
+    pts = pts + rng.normal(0, sfm_noise, size=pts.shape)
+    pts = pts @ m[:3, :3].T + m[:3, 3]
+    cams_out = [c.transformed(m) for c in cameras]
+    write_colmap(cams_out, out / "sparse" / "0", points=pts)
+    if frame is None and src_path is not None:
+        shutil.copy2(src_path, out / "gt" / f"groom{''.join(src_path.suffixes)}")
+    else:
+        moved = Curves(
+            groom.points @ m[:3, :3].T + m[:3, 3],
+            groom.counts,
+            widths=None if groom.widths is None else groom.widths * scale,
+            root_uv=groom.root_uv,
+            guide=groom.guide,
+        )
+        write_curves(out / "gt" / "groom.ply", moved, "m")
+    (out / "gt" / "head_transform.json").write_text(
+        json.dumps({"matrix": m.tolist()}, indent=2) + "\n"
+    )
+    settings = asdict(cfg)
+    settings["groom"] = None if src_path is None else str(src_path)
+    settings["strands"] = len(groom)
+    (out / "gt" / "render.json").write_text(json.dumps(settings, indent=2) + "\n")
+    return cams_out

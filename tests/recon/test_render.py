@@ -1,0 +1,233 @@
+"""Synthetic capture renderer: rasteriser and splatter against references,
+ground-truth orientation against geometry, visibility, the capture folder."""
+
+import json
+
+import numpy as np
+import pycolmap
+import pytest
+import torch
+import trimesh
+
+from prior import GroomfitError
+from prior.formats import read_curves, write_curves
+from prior.strands import Curves
+from prior.synth import generate
+from recon.camera import Camera, look_at
+from recon.render import (
+    RenderConfig,
+    make_scene,
+    random_similarity,
+    rasterize_triangles,
+    render_capture,
+    render_view,
+    splat_polylines,
+)
+from tests.conftest import run_cli
+
+
+def _camera(size=64, eye=(0.0, 0.0, 0.6), target=(0.0, 0.0, 0.0), f=None):
+    R, t = look_at(eye, target)
+    f = f or size * 1.2
+    K = [[f, 0, (size - 1) / 2], [0, f, (size - 1) / 2], [0, 0, 1]]
+    return Camera("v.png", K, R, t, size, size)
+
+
+def _project(points, cam):
+    cam_pts = points @ cam.R.T + cam.t
+    uv = cam_pts[:, :2] / cam_pts[:, 2:] @ cam.K[:2, :2].T + cam.K[:2, 2]
+    return np.concatenate([uv, cam_pts[:, 2:]], 1)
+
+
+def test_rasterizer_matches_brute_force():
+    mesh = trimesh.creation.icosphere(subdivisions=2, radius=0.1)
+    cam = _camera(40, eye=(0.1, 0.2, 0.5))
+    uvz = _project(mesh.vertices, cam)
+    for cull in (False, True):
+        depth, face, bary = rasterize_triangles(
+            torch.from_numpy(uvz), torch.from_numpy(mesh.faces), 40, 40, cull_backfaces=cull
+        )
+        # brute force: every pixel against every triangle, perspective-correct depth
+        yy, xx = np.mgrid[0:40, 0:40]
+        px = np.stack([xx.ravel(), yy.ravel()], 1).astype(float)
+        tri = uvz[mesh.faces]  # (F, 3, 3)
+        a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+        area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+
+        def edge(p, q, px=px):
+            return ((p[None, :, 0] - px[:, None, 0]) * (q[None, :, 1] - px[:, None, 1])
+                    - (p[None, :, 1] - px[:, None, 1]) * (q[None, :, 0] - px[:, None, 0]))  # fmt: skip
+
+        w0, w1 = edge(b, c) / area, edge(c, a) / area
+        w2 = 1 - w0 - w1
+        inside = (w0 >= 0) & (w1 >= 0) & (w2 >= 0)
+        z = 1 / (w0 / a[:, 2] + w1 / b[:, 2] + w2 / c[:, 2])
+        ref = np.where(inside, z, np.inf).min(1).reshape(40, 40)
+        np.testing.assert_allclose(depth.numpy(), ref, atol=1e-9)
+        hit = np.isfinite(ref)
+        assert (face.numpy() >= 0).sum() == hit.sum()
+        # the weights reproduce the pixel's 3D point on the sphere
+        f = face.numpy()[hit]
+        p = (mesh.vertices[mesh.faces[f]] * bary.numpy()[hit][:, :, None]).sum(1)
+        assert np.abs(np.linalg.norm(p, axis=1) - 0.1).max() < 3e-3  # flat facets
+
+
+def test_splatter_front_to_back_culling_changes_nothing():
+    rng = np.random.default_rng(0)
+    pts = np.cumsum(rng.normal(0, 3.0, size=(300, 30, 3)), axis=1)
+    pts[..., :2] += rng.uniform(0, 96, size=(300, 1, 2))
+    pts[..., 2] = np.abs(pts[..., 2]) + rng.uniform(1, 5, size=(300, 1))
+    uvz = torch.from_numpy(pts)
+    occ = torch.full((96, 96), float("inf"), dtype=torch.float64)
+    occ[30:60, 30:60] = 3.0
+    full = splat_polylines(uvz, 96, 96, occluder=occ, chunk_segments=10**9)
+    for chunk, tile in ((100, 16), (500, 8), (37, 4)):
+        culled = splat_polylines(uvz, 96, 96, occluder=occ, chunk_segments=chunk, tile=tile)
+        assert torch.equal(full, culled)
+    assert (full >= 0).float().mean() > 0.3
+
+
+def test_splatter_draws_gapless_lines_and_keeps_the_nearest():
+    # a long diagonal near line over a horizontal far one
+    uvz = torch.tensor(
+        [[[2.0, 2.0, 1.0], [40.0, 30.0, 1.0]], [[0.0, 16.0, 2.0], [47.0, 16.0, 2.0]]],
+        dtype=torch.float64,
+    )
+    win = splat_polylines(uvz, 48, 48)
+    cells = torch.nonzero(win >= 0)
+    seg = win[win >= 0] // 256
+    # the horizontal far line covers row 16 except where the diagonal crosses it
+    row = win[16]
+    assert (row >= 0).all()
+    crossing = int(np.round(2 + (16 - 2) * 38 / 28))
+    assert row[crossing] // 256 == 0 and (row[:10] // 256 == 1).all()
+    # the diagonal is 8-connected: every column from 2 to 40 has a pixel
+    diag_cols = {int(x) for (y, x), s in zip(cells.tolist(), seg.tolist(), strict=True) if s == 0}
+    assert set(range(2, 41)) <= diag_cols
+    # an occluder in front hides everything
+    occ = torch.full((48, 48), 0.5, dtype=torch.float64)
+    assert (splat_polylines(uvz, 48, 48, occluder=occ) == -1).all()
+
+
+def _plane_strands(angle: float, n: int = 200, z: float = 0.15) -> Curves:
+    """Straight strands in the plane z = const, along (cos a, sin a, 0)."""
+    rng = np.random.default_rng(1)
+    d = np.array([np.cos(angle), np.sin(angle), 0.0])
+    start = rng.uniform(-0.06, 0.06, size=(n, 3)) - 0.03 * d
+    start[:, 2] = z
+    pts = start[:, None] + d * np.linspace(0, 0.06, 20)[None, :, None]
+    return Curves(pts.reshape(-1, 3), np.full(n, 20))
+
+
+@pytest.mark.parametrize("angle_deg", [0.0, 30.0, 90.0, 135.0])
+def test_ground_truth_orientation_is_the_projected_strand_direction(angle_deg):
+    head = trimesh.creation.icosphere(subdivisions=2, radius=0.05)
+    a = np.radians(angle_deg)
+    from prior.strands import Strands
+
+    strands = Strands.from_curves(_plane_strands(a)).points
+    scene = make_scene(strands, head, RenderConfig(supersample=2))
+    view = render_view(scene, _camera(96))
+    # world +y is image up, so the image angle is atan2(-sin a, cos a) mod pi
+    want = np.mod(np.arctan2(-np.sin(a), np.cos(a)), np.pi)
+    got = view.orient[np.isfinite(view.orient)]
+    assert got.size > 500
+    err = np.degrees(np.abs(np.angle(np.exp(2j * (got - want))) / 2))
+    assert np.median(err) < 1.0 and np.percentile(err, 95) < 3.0
+    assert view.mask.sum() > 0.5 * np.isfinite(view.orient).sum()
+    assert np.all(
+        (view.orient[np.isfinite(view.orient)] >= 0)
+        & (view.orient[np.isfinite(view.orient)] < np.pi)
+    )
+
+
+def test_head_hides_hair_behind_it_and_hair_hides_the_head():
+    head = trimesh.creation.icosphere(subdivisions=3, radius=0.08)
+    from prior.strands import Strands
+
+    behind = Strands.from_curves(_plane_strands(0.3, z=-0.12)).points
+    front = Strands.from_curves(_plane_strands(0.3, z=0.12)).points
+    cam = _camera(64)
+    hidden = render_view(make_scene(behind * 0.5, head), cam)  # small enough to hide
+    assert hidden.mask.sum() == 0 and np.isnan(hidden.orient).all()
+    shown = render_view(make_scene(front, head), cam)
+    assert shown.mask.sum() > 200
+    # where hair covers the head, the pixels are the hair's, not the skin's
+    over_head = shown.mask & (hidden.image.astype(int).sum(-1) != shown.image.astype(int).sum(-1))
+    assert over_head.sum() > 100
+    skin = hidden.image[over_head].astype(float)
+    hair = shown.image[over_head].astype(float)
+    assert np.abs(skin - hair).mean() > 20
+    # hair is redder relative to blue than the skin under it (albedo ratio 3.6 vs 1.9)
+    assert (hair[:, 0] / (hair[:, 2] + 1)).mean() > (skin[:, 0] / (skin[:, 2] + 1)).mean()
+
+
+def test_render_capture_writes_a_capture_colmap_reads(tmp_path):
+    groom = generate("bob", 0, roots="guide").strands.to_curves()
+    src = tmp_path / "groom.data"
+    write_curves(src, groom, "m")
+    cfg = RenderConfig(views=3, size=48, supersample=1)
+    frame = random_similarity(3)
+    cams = render_capture(src, tmp_path / "cap", cfg, frame=frame)
+    cap = tmp_path / "cap"
+    stems = [c.stem for c in cams]
+    for s in stems:
+        for path in (f"images/{s}.png", f"masks/{s}.png", f"gt/orient/{s}_orient.npy",
+                     f"gt/orient/{s}_conf.npy"):  # fmt: skip
+            assert (cap / path).is_file(), path
+    rec = pycolmap.Reconstruction(str(cap / "sparse" / "0"))
+    assert rec.num_reg_images() == 3 and rec.num_points3D() > 100
+    m = np.array(json.loads((cap / "gt" / "head_transform.json").read_text())["matrix"])
+    np.testing.assert_allclose(m, frame)
+    # the ground truth lives in the capture frame: its roots project inside the hair mask
+    import cv2
+
+    gt = read_curves(cap / "gt" / "groom.ply")
+    np.testing.assert_allclose(gt.points, groom.points @ frame[:3, :3].T + frame[:3, 3], atol=1e-5)
+    image = next(iter(rec.images.values()))
+    cam = next(c for c in cams if c.name == image.name)
+    mask = cv2.imread(str(cap / "masks" / f"{cam.stem}.png"), cv2.IMREAD_GRAYSCALE) > 127
+    uv = _project(gt.points.astype(np.float64), cam)[:, :2].round().astype(int)
+    ok = (uv >= 0).all(1) & (uv < 48).all(1)
+    assert mask[uv[ok, 1], uv[ok, 0]].mean() > 0.5
+    # same settings, same bytes
+    render_capture(src, tmp_path / "again", cfg, frame=frame)
+    for s in stems:
+        assert (cap / f"images/{s}.png").read_bytes() == (
+            tmp_path / "again" / f"images/{s}.png"
+        ).read_bytes()
+
+
+def test_render_rejects_bad_frames_and_grooms(tmp_path):
+    groom = generate("buzz", 0, roots=20).strands.to_curves()
+    with pytest.raises(GroomfitError, match="similarity"):
+        render_capture(
+            groom, tmp_path / "c", RenderConfig(views=1, size=16), frame=np.diag([1, 2, 1, 1.0])
+        )
+    bad = Curves(np.full((4, 3), np.nan), [2, 2])
+    with pytest.raises(GroomfitError, match="non-finite"):
+        render_capture(bad, tmp_path / "c", RenderConfig(views=1, size=16))
+
+
+def test_render_cli_end_to_end_and_bad_input(tmp_path, capsys):
+    from apps.cli import main
+
+    src = tmp_path / "g.ply"
+    write_curves(src, generate("crew", 1, roots=60).strands.to_curves(), "m")
+    r = run_cli("render", str(src), "-o", str(tmp_path / "cap"), "--views", "2", "--size", "32",
+                "--supersample", "1", "--json")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["views"] == 2
+    assert len(list((tmp_path / "cap" / "images").glob("*.png"))) == 2
+    garbage = tmp_path / "head.obj"
+    garbage.write_text("this is not a mesh\n")
+    for args, message in [
+        ((str(tmp_path / "missing.ply"),), "no such file"),
+        ((str(src), "--views", "0"), "--views"),
+        ((str(src), "--size", "4"), "--size"),
+        ((str(src), "--head", str(tmp_path / "nohead.obj")), "no such file"),
+        ((str(src), "--head", str(garbage)), "head.obj"),
+    ]:
+        assert main(["render", *args, "-o", str(tmp_path / "bad")]) == 2, args
+        err = capsys.readouterr().err
+        assert message in err and len(err.strip().splitlines()) == 1, err
