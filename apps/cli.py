@@ -9,6 +9,7 @@ import sys
 from importlib.metadata import PackageNotFoundError, version
 
 from apps import (
+    cmd_calibrate,
     cmd_convert,
     cmd_dataset,
     cmd_eval,
@@ -31,6 +32,7 @@ COMMANDS = (
     cmd_eval,
     cmd_orient,
     cmd_render,
+    cmd_calibrate,
 )
 
 
