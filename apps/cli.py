@@ -9,6 +9,7 @@ import sys
 from importlib.metadata import PackageNotFoundError, version
 
 from apps import (
+    cmd_bench,
     cmd_calibrate,
     cmd_convert,
     cmd_dataset,
@@ -33,6 +34,7 @@ COMMANDS = (
     cmd_orient,
     cmd_render,
     cmd_calibrate,
+    cmd_bench,
 )
 
 

@@ -1,0 +1,63 @@
+"""The benchmark harness on a tiny scene, and the real-groom registration."""
+
+import json
+
+import numpy as np
+
+from apps.cli import main
+from prior.strands import Curves
+from prior.synth import generate
+from recon.bench import BenchScene, register_real_groom, results_markdown, run_bench
+from recon.metrics import metric_keys
+from recon.render import RenderConfig, random_similarity
+
+
+def test_bench_runs_methods_in_their_own_process_and_scores(tmp_path):
+    scene = BenchScene("tiny_bob", "bob", 2_000_000, roots=120)
+    cfg = RenderConfig(views=3, size=64, supersample=1)
+    res = run_bench(tmp_path, ["mean"], None, cfg, scene_specs=(scene,), progress=False)
+    row = res["scenes"]["tiny_bob"]["mean"]
+    for key in metric_keys()[:-1]:  # the rates; chamfer_mm is last
+        assert 0.0 <= row[key] <= 1.0, key
+    assert 0 < row["chamfer_mm"] < 100  # the mean hairstyle sits on the head
+    assert row["seconds"] > 0 and row["peak_rss_mb"] > 50
+    assert res["methods"]["mean"] == row
+    table = results_markdown(res, "# t")
+    assert "| tiny_bob | mean |" in table and "| **mean** | **mean** |" in table
+    # the render is cached: a second run does not re-render
+    stamp = tmp_path / "tiny_bob" / "images" / "view_000.png"
+    before = stamp.stat().st_mtime_ns
+    run_bench(tmp_path, ["mean"], None, cfg, scene_specs=(scene,), progress=False)
+    assert stamp.stat().st_mtime_ns == before
+
+
+def test_real_groom_registration_recovers_a_known_similarity(head):
+    groom = generate("bob", 1, roots=200).strands.to_curves()
+    frame = random_similarity(5)
+    mesh = head.mesh.copy()
+    mesh.apply_transform(frame)
+    moved = Curves(groom.points @ frame[:3, :3].T + frame[:3, 3], groom.counts)
+    back, matrix = register_real_groom(moved, mesh)
+    err_mm = np.abs(back.points - groom.points).max() * 1000
+    assert err_mm < 3.0, err_mm
+    np.testing.assert_allclose(matrix, frame, atol=5e-3)
+
+
+def test_bench_cli_lists_and_rejects_unknown_names(tmp_path, capsys):
+    assert main(["bench", "--list"]) == 0
+    out = capsys.readouterr().out
+    assert "harolongo" in out and "retrieval" in out
+    assert main(["bench", "--methods", "nope", "--scene-dir", str(tmp_path)]) == 2
+    assert "unknown method" in capsys.readouterr().err
+    assert main(["bench", "--scenes", "nope", "--scene-dir", str(tmp_path)]) == 2
+    assert "unknown scene" in capsys.readouterr().err
+
+
+def test_json_output_has_the_documented_shape(tmp_path, capsys):
+    scene = BenchScene("tiny", "crew", 2_000_001, roots=60)
+    cfg = RenderConfig(views=2, size=48, supersample=1)
+    res = run_bench(tmp_path, ["mean"], None, cfg, scene_specs=(scene,), progress=False)
+    text = json.dumps(res)
+    back = json.loads(text)
+    assert set(back) == {"methods", "scenes"}
+    assert set(back["methods"]["mean"]) == set(metric_keys()) | {"seconds", "peak_rss_mb"}
