@@ -5,8 +5,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from importlib.metadata import PackageNotFoundError, version
+
+# OpenMP threads that spin while they wait make torch ~10x slower when other
+# processes share the cores (a busy laptop, parallel batch runs); waiting
+# passively costs next to nothing on an idle machine. Read once, when torch
+# loads, so it must be set before any command imports it.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from apps import (
     cmd_bench,

@@ -60,7 +60,6 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from apps.cli import print_json
     from prior.evaluate import heldout_split, prior_metrics, strand_vae_metrics
     from prior.model import GroomPrior
 
@@ -75,16 +74,11 @@ def run(args) -> int:
         metrics["strands"] = int(sum(len(s) for s in strands))
     else:
         metrics = prior_metrics(prior, heldout_split(args.per_category, args.data))
-    if args.json:
-        print_json(metrics)
-    else:
-        for k, v in metrics.items():
-            print(f"{k}: {v:.4g}" if isinstance(v, float) else f"{k}: {v}")
+    _report(metrics, args.json)
     return 0
 
 
 def run_recon(args) -> int:
-    from apps.cli import print_json
     from prior import GroomfitError
     from prior.formats import read_curves
     from prior.strands import resample_polylines
@@ -105,9 +99,16 @@ def run_recon(args) -> int:
         sizes[f"{name}_strands"] = len(curves)
         sizes[f"{name}_points"] = len(curves) * args.resample or len(curves.points)
     metrics = {**scores(*grooms, max_points=args.max_points, seed=args.seed), **sizes}
-    if args.json:
+    _report(metrics, args.json)
+    return 0
+
+
+def _report(metrics: dict, as_json: bool) -> None:
+    """Print ``metrics`` as JSON or as ``key: value`` lines."""
+    from apps.cli import print_json
+
+    if as_json:
         print_json(metrics)
     else:
         for k, v in metrics.items():
             print(f"{k}: {v:.4g}" if isinstance(v, float) else f"{k}: {v}")
-    return 0

@@ -230,7 +230,7 @@ def evaluate_capture(capture: Path, configs) -> list[dict]:
     for name, cfg in configs:
         theta, conf = orientation_maps(images, masks, cfg)
         err, c = angular_error_deg(theta, gt)[valid], conf[valid]
-        row = {"capture": capture.name, "path": str(capture), "groom": Path(settings.get("groom", "?")).name,
+        row = {"capture": capture.name, "path": str(capture), "groom": Path(settings.get("groom") or "?").name,
                "views": len(stems), "size": images.shape[1], "config": name,
                "median_all": float(np.median(err))}  # fmt: skip
         for q in (0.3, CONFIDENT, 0.7):

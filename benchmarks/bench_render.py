@@ -13,6 +13,9 @@ from __future__ import annotations
 
 import argparse
 import os
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as the groomfit CLI does (apps/cli.py)
+
 import platform
 import resource
 import time

@@ -274,17 +274,34 @@ METHODS: dict[str, Callable[[Path, Path], Curves]] = {
 # ----------------------------------------------------------------------------- running
 
 
-def _worker(name: str, capture_dir: str, work: str, result: str) -> None:
-    import resource
+def peak_rss_mb() -> float:
+    """This process's peak resident memory in MB.
 
+    Linux: ``VmHWM`` of ``/proc/self/status``, which starts afresh at exec;
+    ``ru_maxrss`` would carry the peak of the parent a spawned worker was
+    forked from. Elsewhere ``ru_maxrss`` (kB on Linux/BSD, bytes on macOS).
+    """
+    import resource
+    import sys
+
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak / 2**20 if sys.platform == "darwin" else peak / 1024
+
+
+def _worker(name: str, capture_dir: str, work: str, result: str) -> None:
     from prior.formats import write_curves
 
     start = time.perf_counter()
     groom = METHODS[name](Path(capture_dir), Path(work))
     seconds = time.perf_counter() - start
     write_curves(Path(work) / "pred.ply", groom, "m")
-    peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    Path(result).write_text(json.dumps({"seconds": seconds, "peak_rss_mb": peak_kb / 1024}))
+    Path(result).write_text(json.dumps({"seconds": seconds, "peak_rss_mb": peak_rss_mb()}))
 
 
 def run_method(name: str, capture_dir: Path, work: Path) -> tuple[Curves, dict]:

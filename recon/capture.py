@@ -204,29 +204,25 @@ def _list_masks(masks_dir: Path, images: dict[str, Path]) -> dict[str, Path]:
     return masks
 
 
-def _read_image(path: Path, stem: str) -> np.ndarray:
+def _decode(path: Path, stem: str, folder: str, flags: int) -> np.ndarray:
+    """``cv2.imdecode`` of ``folder/path.name``, or a one-line error naming the view."""
     try:
         buf = np.fromfile(path, dtype=np.uint8)
     except OSError as e:
-        raise _view_error(stem, f"cannot read images/{path.name} ({e.strerror})") from None
-    img = None
-    if buf.size:
-        img = cv2.imdecode(buf, cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
+        raise _view_error(stem, f"cannot read {folder}/{path.name} ({e.strerror})") from None
+    img = cv2.imdecode(buf, flags | cv2.IMREAD_IGNORE_ORIENTATION) if buf.size else None
     if img is None:
-        raise _view_error(stem, f"images/{path.name} is not a readable image")
+        raise _view_error(stem, f"{folder}/{path.name} is not a readable image")
+    return img
+
+
+def _read_image(path: Path, stem: str) -> np.ndarray:
+    img = _decode(path, stem, "images", cv2.IMREAD_COLOR)
     return np.ascontiguousarray(img[..., ::-1])
 
 
 def _read_mask(path: Path, stem: str) -> np.ndarray:
-    try:
-        buf = np.fromfile(path, dtype=np.uint8)
-    except OSError as e:
-        raise _view_error(stem, f"cannot read masks/{path.name} ({e.strerror})") from None
-    m = None
-    if buf.size:
-        m = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED | cv2.IMREAD_IGNORE_ORIENTATION)
-    if m is None:
-        raise _view_error(stem, f"masks/{path.name} is not a readable image")
+    m = _decode(path, stem, "masks", cv2.IMREAD_UNCHANGED)
     if m.ndim == 3:
         colour = m[..., :3] if m.shape[2] >= 3 else m[..., :1]
         if m.shape[2] in (2, 4) and colour.min() == colour.max():
