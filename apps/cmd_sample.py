@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
+
+from apps.cmd_densify import add_refine_flags
 
 
 def add_parser(sub) -> None:
@@ -18,6 +21,10 @@ def add_parser(sub) -> None:
     )
     p.add_argument("--units", default="m", choices=["m", "cm", "mm"])
     p.add_argument("--weights", type=Path, help="folder with the weights (default: shipped)")
+    p.add_argument("--densify", action="store_true",
+                   help="write the densified groom (~150K strands; the flags below, with --seed "
+                   "seeding the refinement too) instead of the guides")  # fmt: skip
+    add_refine_flags(p, seed=False)
     p.set_defaults(run=run_sample)
     q = sub.add_parser("interpolate", help="interpolate between two grooms in the hairstyle latent space",
                        description="Encode two guide grooms (files, or sample seeds as seed:N) and write "
@@ -73,14 +80,38 @@ def _code(prior, spec: str):
 
 
 def run_sample(args) -> int:
+    import time
+
     import torch
 
+    from apps.cli import print_json
     from prior.model import GroomPrior
 
+    t0 = time.perf_counter()
     prior = GroomPrior.load(args.weights)
+    if args.densify:
+        from apps.cmd_densify import check_output, config_from_args, densify, write_and_report
+        from prior.densify import guide_map
+
+        check_output(args.output)
+        cfg = config_from_args(args)
+        with torch.no_grad():
+            t = time.perf_counter()
+            gmap = guide_map(prior.decode(prior.sample(args.seed)), head=prior.head)
+            decode_s = time.perf_counter() - t
+            print(f"sample seed {args.seed}: {int(gmap.present.sum())} guides in {decode_s:.1f} s",
+                  file=sys.stderr, flush=True)  # fmt: skip
+            groom, summary = densify(gmap, args, cfg, head=prior.head)
+        summary["seconds"] = {"decode": decode_s, **summary["seconds"]}
+        summary["seed"] = args.seed
+        write_and_report(groom, summary, args, t0)
+        return 0
     with torch.no_grad():
         n = _write(prior, prior.sample(args.seed), args.output, args.units)
-    print(f"sample seed {args.seed}: {n} guide strands; wrote {args.output}")
+    if args.json:
+        print_json({"seed": args.seed, "strands": n, "output": str(args.output)})
+    else:
+        print(f"sample seed {args.seed}: {n} guide strands; wrote {args.output}")
     return 0
 
 

@@ -1,0 +1,303 @@
+"""Guide -> dense upsampling (prior.densify) and the ``groomfit densify`` CLI."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from apps.cli import main
+from prior import GroomfitError
+from prior.densify import (
+    ROOT_OFFSET,
+    combine,
+    guide_map,
+    method_weights,
+    neighbours,
+    upsample,
+)
+from prior.formats import read_curves, write_curves
+from prior.head import DENSE_RES, GUIDE_RES
+from prior.strands import Strands
+
+
+@pytest.fixture(scope="module")
+def nb(head):
+    return neighbours(DENSE_RES, head)
+
+
+@pytest.fixture(scope="module")
+def guide_roots(head):
+    scalp = head.scalp(GUIDE_RES)
+    return (
+        torch.from_numpy(scalp.positions[scalp.mask]),
+        torch.from_numpy(scalp.normals[scalp.mask]),
+        np.argwhere(scalp.mask),
+    )
+
+
+def wavy(n_points: int = 100, length: float = 0.12, phase: float = 0.0) -> torch.Tensor:
+    """A ``(100, 3)`` root-relative wavy strand hanging down and back."""
+    s = torch.linspace(0, 1, n_points)
+    return torch.stack(
+        [0.01 * torch.sin(12 * s + phase), -length * s, -0.04 * s + 0.005 * torch.cos(9 * s)], -1
+    ) - torch.tensor([0.0, 0.0, 0.005])
+
+
+def wavy_at_root(shape: torch.Tensor) -> torch.Tensor:
+    return shape - shape[:1]
+
+
+def test_neighbours_cover_the_dense_scalp(nb, head):
+    scalp = head.scalp(DENSE_RES)
+    assert len(nb) == scalp.num_roots and 25000 < len(nb) < 26500
+    assert torch.allclose(nb.weights.sum(1), torch.ones(len(nb)), atol=1e-5)
+    assert ((nb.index >= 0) | (nb.weights == 0)).all()
+    assert (nb.index.max() < len(nb.guide_normals)) and (nb.distance <= 2**0.5 + 1e-5).all()
+    # the centre dense texel of each 9x9 block sits on its guide: weight 1, distance 0
+    centre = (nb.texels[:, 0] % 9 == 4) & (nb.texels[:, 1] % 9 == 4)
+    on = nb.weights[centre].max(1).values
+    assert (on > 1 - 1e-5).float().mean() > 0.95
+    assert (nb.distance[centre].min(1).values < 1e-5).all()
+    # maps <-> per-texel values
+    vals = torch.randn(2, len(nb), 3)
+    assert torch.equal(nb.gather(nb.scatter(vals)), vals)
+
+
+def test_constant_field_is_reproduced_exactly_in_the_global_frame(nb, guide_roots):
+    roots, _, _ = guide_roots
+    shape = wavy_at_root(wavy())
+    guides = roots[:, None] + shape[None]  # every guide the same shape
+    for method in ("nearest", "bilinear"):
+        dense = upsample(guides, method=method, frame="global")
+        assert len(dense) == len(nb)
+        expected_root = nb.roots + ROOT_OFFSET * nb.normals
+        assert torch.allclose(dense.points[:, 0], expected_root, atol=1e-6)
+        assert torch.allclose(dense.points - dense.points[:, :1], shape.expand_as(dense.points),
+                              atol=1e-6)  # fmt: skip
+        assert torch.equal(dense.root_uv, nb.uv)
+
+
+def test_constant_field_along_the_normals_is_reproduced_in_the_scalp_frame(nb, guide_roots):
+    roots, normals, _ = guide_roots
+    s = torch.linspace(0, 0.05, 100)
+    guides = roots[:, None] + normals[:, None] * s[None, :, None]  # straight out of the scalp
+    for method in ("nearest", "bilinear"):
+        dense = upsample(guides, method=method, frame="scalp")
+        expected = nb.normals[:, None] * s[None, :, None]
+        assert torch.allclose(dense.points - dense.points[:, :1], expected, atol=1e-5)
+    # in the global frame a nearest copy keeps the guide's direction instead
+    dense = upsample(guides, method="nearest", frame="global")
+    off = (dense.points[:, -1] - dense.points[:, 0]) / 0.05
+    cos = (off * nb.normals).sum(1)
+    assert cos.min() < 0.995
+
+
+def test_bilinear_of_two_neighbouring_guides_lies_between_them(nb, guide_roots):
+    roots, _, texels = guide_roots
+    a, b = wavy_at_root(wavy(phase=0.0)), wavy_at_root(wavy(length=0.2, phase=2.0))
+    left = torch.from_numpy(texels[:, 1] < 16)
+    guides = roots[:, None] + torch.where(left[:, None, None], a[None], b[None])
+    dense = upsample(guides, method="bilinear", frame="global")
+    # dense texels strictly between guide columns 15 and 16, all four neighbours on the scalp
+    gx = nb.uv[:, 0] * 32 - 0.5
+    sel = (gx > 15) & (gx < 16) & (nb.index >= 0).all(1)
+    assert sel.sum() > 100
+    t = (gx[sel] - 15)[:, None, None]
+    disp = dense.points[sel] - dense.points[sel][:, :1]
+    assert torch.allclose(disp, (1 - t) * a + t * b, atol=1e-6)
+    # strictly between: not equal to either end, closer to the nearer one
+    da, db = (disp - a).norm(dim=-1).mean(1), (disp - b).norm(dim=-1).mean(1)
+    assert (da > 1e-4).all() and (db > 1e-4).all()
+    tt = t[:, 0, 0]
+    assert ((da < db) == (tt < 0.5)).all()
+    # nearest takes one of the two
+    near = upsample(guides, method="nearest", frame="global")
+    nd = near.points[sel] - near.points[sel][:, :1]
+    is_a = (nd - a).abs().amax((1, 2)) < 1e-6
+    is_b = (nd - b).abs().amax((1, 2)) < 1e-6
+    assert (is_a | is_b).all() and (is_a == (tt < 0.5)).all()
+
+
+def test_bald_guides_grow_no_dense_strands(nb, guide_roots):
+    roots, _, texels = guide_roots
+    guides = roots[:, None] + wavy_at_root(wavy())[None]
+    bald = torch.from_numpy((texels[:, 0] >= 6) & (texels[:, 0] <= 11) & (texels[:, 1] >= 8)
+                            & (texels[:, 1] <= 14))  # fmt: skip
+    present = ~bald
+    # dense texels in the bald patch: all neighbours bald (strictly inside) or nearest bald
+    idx = nb.index.clamp(min=0)
+    all_bald = (bald[idx] | (nb.index < 0)).all(1)
+    nearest_bald = bald[idx.gather(1, nb.nearest[:, None])[:, 0]]
+    assert all_bald.sum() > 1000
+    for method in ("nearest", "bilinear"):
+        dense = upsample(guides, present, method=method)
+        uv = dense.root_uv
+        gx, gy = uv[:, 0] * 32 - 0.5, uv[:, 1] * 24 - 0.5
+        inside_patch = (gy > 6) & (gy < 11) & (gx > 8) & (gx < 14)
+        assert not inside_patch.any(), method
+        assert len(dense) <= len(nb) - int(all_bald.sum())
+        if method == "nearest":
+            assert len(dense) == len(nb) - int(nearest_bald.sum())
+    # a lone bald guide leaves a bald spot around it (bilinear bald weight > 0.5)
+    lone = torch.ones(len(roots), dtype=torch.bool)
+    lone[int(np.flatnonzero((texels[:, 0] == 10) & (texels[:, 1] == 16))[0])] = False
+    assert 20 < len(nb) - len(upsample(guides, lone)) < 81
+    # all bald: nothing
+    assert len(upsample(guides, torch.zeros(len(roots), dtype=torch.bool))) == 0
+
+
+def test_guides_from_a_file_land_on_their_texels(guide_roots, head):
+    roots, _, texels = guide_roots
+    shapes = torch.stack([wavy_at_root(wavy(phase=0.1 * i)) for i in range(len(roots))])
+    guides = roots[:, None] + shapes
+    order = torch.randperm(len(roots), generator=torch.Generator().manual_seed(0))
+    keep = order[: len(order) - 30]  # 30 guides missing -> not present
+    gm = guide_map(Strands(guides[keep]))
+    assert int(gm.present.sum()) == len(keep)
+    assert torch.equal(gm.strands[keep], guides[keep])
+    # texels given explicitly, as (row, col)
+    gm2 = guide_map(guides[keep], texels=torch.from_numpy(texels)[keep])
+    assert torch.equal(gm2.present, gm.present) and torch.equal(gm2.strands, gm.strands)
+    # the same dense groom either way
+    a = upsample(Strands(guides[keep]))
+    b = upsample(gm.strands, gm.present)
+    assert torch.equal(a.points, b.points)
+    # roots off the template scalp are refused with one line
+    with pytest.raises(GroomfitError, match="not on the template head's scalp"):
+        guide_map(Strands(guides + torch.tensor([0.0, 0.0, 0.05])))
+    with pytest.raises(GroomfitError, match="not on the template head's scalp"):
+        # on the head surface but on the face, below the hairline
+        face = torch.tensor([0.0, -0.05, 0.095])
+        guide_map(Strands(face + shapes[:5]))
+
+
+def test_combine_is_the_plug_in_point_for_a_learned_weight_map(nb, guide_roots):
+    roots, _, _ = guide_roots
+    g = torch.Generator().manual_seed(3)
+    guides = roots[:, None] + torch.stack([wavy_at_root(wavy(phase=float(p)))
+                                           for p in torch.rand(len(roots), generator=g) * 6])  # fmt: skip
+    present = torch.rand(len(roots), generator=g) > 0.1
+    for method in ("nearest", "bilinear"):
+        w = method_weights(method)
+        assert w.shape == (5, *DENSE_RES)
+        a = combine(w, guides, present, bald=method)
+        b = upsample(guides, present, method=method)
+        assert torch.allclose(a.points, b.points, atol=1e-6)
+    # batched weight maps; a missing neighbour's weight moves onto the bilinear channel
+    w = torch.zeros(2, 5, *DENSE_RES)
+    w[0, 4] = 1.0
+    w[1, 0] = 1.0  # everything on corner 0
+    out = combine(w, guides[None].expand(2, -1, -1, -1), present[None].expand(2, -1),
+                  frame="global")  # fmt: skip
+    assert isinstance(out, list) and len(out) == 2 and len(out[0]) == len(out[1])
+    bil = upsample(guides, present, frame="global")
+    assert torch.allclose(out[0].points, bil.points, atol=1e-6)
+    h, w = DENSE_RES
+    kept = torch.zeros(DENSE_RES, dtype=torch.bool)  # the dense texels that grew a strand
+    kept[(bil.root_uv[:, 1] * h).long(), (bil.root_uv[:, 0] * w).long()] = True
+    keep = kept[nb.texels[:, 0], nb.texels[:, 1]]
+    assert int(keep.sum()) == len(bil)
+    corner0 = nb.index[keep, 0]
+    has0 = (corner0 >= 0) & present[corner0.clamp(min=0)]
+    disp = guides - guides[:, :1]
+    got = out[1].points - out[1].points[:, :1]
+    assert has0.sum() > 10000 and (~has0).sum() > 100
+    assert torch.allclose(got[has0], disp[corner0[has0]], atol=1e-6)
+    assert torch.allclose(got[~has0], (bil.points - bil.points[:, :1])[~has0], atol=1e-6)
+    with pytest.raises(ValueError):
+        combine(torch.zeros(4, *DENSE_RES), guides)
+
+
+def test_upsampling_a_synthetic_groom(head):
+    from prior.refine import penetration_permille
+    from prior.synth import generate
+
+    g = generate("side_part", 1000, roots="guide")
+    nearest = upsample(g.strands, method="nearest")
+    bilinear = upsample(g.strands, method="bilinear")
+    assert len(nearest) == len(bilinear) > 25000
+    assert torch.isfinite(bilinear.points).all()
+    # roots on the scalp, lengths like the guides'
+    assert head.sdf(bilinear.points[:, 0]).abs().max() < 1e-3
+    lg = g.strands.lengths().median()
+    assert abs(float(nearest.lengths().median() / lg) - 1) < 0.1
+    # a parting line: bilinear blends opposite guides into the head, nearest does not
+    assert penetration_permille(nearest) <= penetration_permille(bilinear)
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+@pytest.fixture(scope="module")
+def guide_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("densify") / "bob.ply"
+    assert (
+        main(["synth", "--category", "bob", "--seed", "2", "--roots", "guide", "-o", str(path)])
+        == 0
+    )
+    return path
+
+
+def test_cli_densify_end_to_end(guide_file, tmp_path, capsys):
+    out = tmp_path / "dense.hair"
+    argv = ["densify", str(guide_file), "-o", str(out), "--method", "nearest", "--wisps", "20",
+            "--stickiness", "0.3", "--noise", "0.05", "--duplicates", "2", "--seed", "4",
+            "--units", "cm", "--json"]  # fmt: skip
+    assert main(argv) == 0
+    cap = capsys.readouterr()
+    summary = json.loads(cap.out)
+    assert summary["guides"] == 320 and 25000 < summary["dense_strands"] < 26500
+    assert summary["strands"] <= 2 * summary["dense_strands"]
+    assert summary["strands"] > 1.9 * summary["dense_strands"]
+    assert summary["penetration_permille_after"] == 0.0
+    for stage in ("upsample", "noise", "wisps", "duplicate", "penetration", "write", "total"):
+        assert summary["seconds"][stage] >= 0, stage
+    assert summary["config"]["wisps"] == 20 and summary["method"] == "nearest"
+    for stage in ("upsample", "noise", "wisps", "duplicate", "penetration", "write"):
+        assert any(line.startswith(stage) for line in cap.err.splitlines()), stage
+    curves = read_curves(out)
+    assert len(curves) == summary["strands"] and (curves.counts == 100).all()
+    # the file is in centimetres but reads back in metres, roots on the template scalp
+    guide_map(Strands.from_curves(curves))
+    # deterministic by seed
+    out2 = tmp_path / "dense2.hair"
+    assert main(argv[:3] + [str(out2)] + argv[4:]) == 0
+    assert out.read_bytes() == out2.read_bytes()
+    # the text summary
+    assert main(["densify", str(guide_file), "-o", str(out2), "--duplicates", "1",
+                 "--no-penetration", "--wisps", "0"]) == 0  # fmt: skip
+    text = capsys.readouterr().out
+    assert "strands from 320 guides" in text and "wrote" in text
+
+
+def test_cli_densify_bad_input_exits_2(guide_file, tmp_path, capsys):
+    off = tmp_path / "off.ply"
+    write_curves(off, read_curves(guide_file).transformed(offset=(0.0, 0.3, 0.0)))
+    out = str(tmp_path / "x.hair")
+    for argv in (
+        ["densify", str(off), "-o", out],
+        ["densify", str(tmp_path / "missing.ply"), "-o", out],
+        ["densify", str(guide_file), "-o", out, "--duplicates", "0"],
+        ["densify", str(guide_file), "-o", out, "--noise", "-1"],
+        ["densify", str(guide_file), "-o", out, "--wisps", "-3"],
+        ["densify", str(guide_file), "-o", str(tmp_path / "x.txt")],
+    ):
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "error" in err[0], (argv, err)
+    assert not (tmp_path / "x.hair").exists()
+
+
+def test_cli_sample_densify_writes_a_full_groom(tmp_path, capsys):
+    from prior.weights import WEIGHTS_DIR
+
+    if not (WEIGHTS_DIR / "hairstyle_vae.safetensors").exists():
+        pytest.skip("no shipped weights")
+    out = tmp_path / "s3.hair"
+    assert main(["sample", "--seed", "3", "--densify", "-o", str(out), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert 120_000 <= summary["strands"] <= 180_000
+    assert summary["seed"] == 3 and "decode" in summary["seconds"]
+    assert summary["penetration_permille_after"] == 0.0
+    assert len(read_curves(out)) == summary["strands"]
