@@ -684,7 +684,12 @@ def render_capture(
         seed=cfg.seed,
     )
     out = Path(out_dir)
-    for sub in ("images", "masks", "sparse", "gt"):
+    ours = ("images", "masks", "sparse", "gt")
+    if any((out / sub).exists() for sub in ours) and not (out / "gt" / "render.json").is_file():
+        # never overwrite photos: only an earlier render may be replaced
+        raise GroomfitError(f"{out} holds a capture that groomfit render did not write; "
+                            "choose another output folder")  # fmt: skip
+    for sub in ours:
         if (out / sub).exists():
             shutil.rmtree(out / sub)
     (out / "images").mkdir(parents=True)

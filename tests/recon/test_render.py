@@ -207,6 +207,13 @@ def test_render_rejects_bad_frames_and_grooms(tmp_path):
     bad = Curves(np.full((4, 3), np.nan), [2, 2])
     with pytest.raises(GroomfitError, match="non-finite"):
         render_capture(bad, tmp_path / "c", RenderConfig(views=1, size=16))
+    # a real capture's photos are never replaced
+    photos = tmp_path / "real" / "images"
+    photos.mkdir(parents=True)
+    (photos / "IMG_0001.jpg").write_bytes(b"precious")
+    with pytest.raises(GroomfitError, match="did not write"):
+        render_capture(groom, tmp_path / "real", RenderConfig(views=1, size=16))
+    assert (photos / "IMG_0001.jpg").read_bytes() == b"precious"
 
 
 def test_render_cli_end_to_end_and_bad_input(tmp_path, capsys):
