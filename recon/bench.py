@@ -202,17 +202,20 @@ def _to_capture(strands: np.ndarray, matrix: np.ndarray) -> Curves:
 
 
 def method_mean(capture_dir: Path, work: Path) -> Curves:
-    """The prior's mean hairstyle (the mean code decoded to guides), placed by
-    the head alignment. Needs no fitting; a floor every method must beat."""
+    """The prior's mean hairstyle (the mean code decoded to guides, bilinearly
+    upsampled to the dense scalp map), placed by the head alignment. Needs no
+    fitting; a floor every method must beat."""
     import torch
 
+    from prior.densify import upsample
     from prior.model import GroomPrior
 
     _, matrix = _aligned_capture(capture_dir)
     prior = GroomPrior.load()
     with torch.no_grad():
         guides = prior.decode(prior.hairstyle_vae.code_mean[None])
-    return _to_capture(guides.groom(0).points.numpy(), matrix)
+    dense = upsample(guides.strands[0], guides.present[0], method="bilinear")
+    return _to_capture(dense.points.numpy(), matrix)
 
 
 def _silhouette_score(points: np.ndarray, views, radius_px: float = 4.0) -> float:
