@@ -1,0 +1,163 @@
+"""The reconstruction's loss terms: pure functions of tensors, each differentiable
+in the strand geometry (``gradcheck``-ed in float64 in the tests).
+
+Image terms (per view; pixels, the SPEC §2 conventions):
+
+* :func:`orientation_loss` -- ``w · sin²(φ − θ)`` between the projected segment
+  angle φ and the measured undirected angle θ, confidence-weighted, computed
+  from the doubled-angle field ``[w, w cos 2θ, w sin 2θ]`` as
+  ``(w − cos 2φ · w cos 2θ − sin 2φ · w sin 2θ) / 2``: no atan2, no wrap-around.
+* :func:`outside_loss` -- hair points the head does not hide must fall inside
+  the hair mask: a robust penalty on the distance to the mask.
+* :func:`coverage_loss` -- the other direction: every (sampled) mask pixel
+  should have a projected hair point nearby (a one-sided 2D Chamfer term).
+
+Scene terms: :func:`penetration_loss` (head SDF), priors
+:func:`code_prior` (‖h‖² in standard units), :func:`latent_prior` (‖z‖²),
+:func:`latent_smoothness` (neighbouring guide codes alike), and the
+combination over views :func:`robust_view_mean`, which down-weights the few
+views whose loss is far above the others (a wrong mask, a bumped camera).
+"""
+
+from __future__ import annotations
+
+import torch
+
+__all__ = [
+    "orientation_loss",
+    "outside_loss",
+    "coverage_loss",
+    "penetration_loss",
+    "code_prior",
+    "latent_prior",
+    "latent_smoothness",
+    "huber",
+    "robust_view_mean",
+]
+
+
+def huber(x: torch.Tensor, delta: float) -> torch.Tensor:
+    """Huber penalty of ``x >= 0`` scaled to equal ``x`` for large ``x``:
+    ``x² / (2 delta)`` below ``delta``, ``x - delta / 2`` above."""
+    return torch.where(x < delta, 0.5 * x * x / delta, x - 0.5 * delta)
+
+
+def orientation_loss(
+    directions: torch.Tensor, field: torch.Tensor, eps: float = 0.01
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Confidence-weighted ``sin²`` between segment and measured orientations.
+
+    Args:
+        directions: ``(N, 2)`` projected segment vectors (pixels; any length).
+        field: ``(N, 3)`` the doubled-angle field sampled at the segments,
+            ``[w, w cos 2θ, w sin 2θ]``.
+        eps: squared pixel length below which a segment's angle fades out
+            (a segment seen end-on has no angle).
+
+    Returns:
+        ``(sum of w · sin²(φ − θ), sum of w)``: divide for the mean; kept apart
+        so views and batches can be pooled.
+    """
+    if directions.ndim != 2 or directions.shape[1] != 2 or field.shape != (len(directions), 3):
+        raise ValueError(
+            f"directions must be (N, 2) and field (N, 3), got {tuple(directions.shape)}, "
+            f"{tuple(field.shape)}"
+        )
+    dx, dy = directions[:, 0], directions[:, 1]
+    n2 = dx * dx + dy * dy + eps
+    cos2, sin2 = (dx * dx - dy * dy) / n2, 2 * dx * dy / n2
+    w = field[:, 0]
+    loss = 0.5 * (w - cos2 * field[:, 1] - sin2 * field[:, 2])
+    return loss.sum(), w.sum()
+
+
+def outside_loss(distance: torch.Tensor, delta: float = 2.0) -> torch.Tensor:
+    """Mean Huber penalty of ``distance (N,)`` (pixels from each point to the
+    mask, 0 inside); 0 for no points."""
+    if distance.ndim != 1:
+        raise ValueError(f"distance must be (N,), got {tuple(distance.shape)}")
+    if len(distance) == 0:
+        return distance.sum()
+    return huber(distance, delta).mean()
+
+
+def coverage_loss(
+    points: torch.Tensor,
+    targets: torch.Tensor,
+    delta: float = 4.0,
+    nearest: torch.Tensor | None = None,
+    chunk: int = 4096,
+) -> torch.Tensor:
+    """Mean over ``targets (M, 2)`` of the Huber distance to the nearest of
+    ``points (N, 2)`` (pixels).
+
+    The nearest point is found without gradients (by brute force, or given as
+    ``nearest (M,)`` indices, e.g. from :func:`recon.project.nearest_points`);
+    the distance to it is then recomputed differentiably, so the gradient
+    pulls that point towards the uncovered pixel. With no points the loss is a
+    large constant (no gradient).
+    """
+    if points.ndim != 2 or points.shape[1] != 2 or targets.ndim != 2 or targets.shape[1] != 2:
+        raise ValueError(
+            f"points and targets must be (N, 2) and (M, 2), got {tuple(points.shape)}, "
+            f"{tuple(targets.shape)}"
+        )
+    if len(targets) == 0:
+        return points.sum() * 0.0
+    if len(points) == 0:
+        return torch.full((), 1e3, dtype=targets.dtype, device=targets.device)
+    if nearest is None:
+        with torch.no_grad():
+            nearest = torch.cat(
+                [
+                    torch.cdist(targets[i : i + chunk], points.detach()).argmin(1)
+                    for i in range(0, len(targets), chunk)
+                ]
+            )
+    d = (points[nearest] - targets).square().sum(1).add(1e-12).sqrt()
+    return huber(d, delta).mean()
+
+
+def penetration_loss(sdf: torch.Tensor, margin: float = 0.002) -> torch.Tensor:
+    """Mean of ``relu(margin - sdf)²`` over the head SDF values ``sdf (N,)``
+    (metres) of hair points: zero for hair at least ``margin`` outside the head.
+    Returned in mm² so its scale matches the image terms."""
+    return (torch.relu(margin - sdf) * 1e3).square().mean()
+
+
+def code_prior(u: torch.Tensor) -> torch.Tensor:
+    """``‖u‖²`` per code, averaged: ``u (B, D)`` is the hairstyle code in
+    standard units (``(h - mean) / std``), so a typical sample scores ~1."""
+    return u.square().mean()
+
+
+def latent_prior(z: torch.Tensor) -> torch.Tensor:
+    """``‖z‖²`` of strand codes ``z (..., 64)``, averaged over strands and channels."""
+    return z.square().mean()
+
+
+def latent_smoothness(latent_map: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """Mean squared difference of horizontally and vertically neighbouring codes
+    of a latent-map ``(B, C, H, W)`` where both texels are ``valid (H, W)``."""
+    if latent_map.ndim != 4 or valid.shape != latent_map.shape[-2:]:
+        raise ValueError("latent_map must be (B, C, H, W) and valid (H, W)")
+    v = valid.to(latent_map.dtype)
+    dx = (latent_map[..., :, 1:] - latent_map[..., :, :-1]).square().mean(1)
+    dy = (latent_map[..., 1:, :] - latent_map[..., :-1, :]).square().mean(1)
+    wx, wy = v[:, 1:] * v[:, :-1], v[1:, :] * v[:-1, :]
+    return ((dx * wx).sum() + (dy * wy).sum()) / (
+        latent_map.shape[0] * (wx.sum() + wy.sum()).clamp_min(1.0)
+    )
+
+
+def robust_view_mean(losses: torch.Tensor, c: float = 3.0) -> tuple[torch.Tensor, torch.Tensor]:
+    """Combine per-view losses ``(V,)`` with weights ``1 / (1 + (L / (c · median))²)``
+    (held constant for the gradient): views far worse than the median -- a
+    wrong mask, a perturbed camera -- count less instead of dragging the groom.
+    Returns ``(weighted mean, weights (V,))``."""
+    if losses.ndim != 1 or len(losses) == 0:
+        raise ValueError("losses must be a non-empty (V,) tensor")
+    with torch.no_grad():
+        med = losses.median().clamp_min(1e-12)
+        w = 1.0 / (1.0 + (losses / (c * med)).square())
+    return (w * losses).sum() / w.sum(), w

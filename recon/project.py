@@ -1,0 +1,241 @@
+"""Projecting strands into the views: visibility (not differentiable) and
+differentiable sampling of per-view target maps at the projected points.
+
+The fitting (:mod:`recon.fit`) asks two questions of every view, every step:
+
+* *Which strand points does this view see?* :func:`visibility` answers without
+  gradients, from a z-buffer of the hair samples themselves (only the front
+  layer of hair shows its orientation in a photo) and the head's depth map
+  (hair behind the head is hidden). Points not hidden by the head are
+  ``unoccluded``: they must fall inside the hair silhouette whether or not
+  other hair covers them.
+* *What do the photos say at those points?* :func:`sample_maps` reads
+  per-view maps (orientation field, distance to the hair mask) bilinearly at
+  the projected positions, differentiably in the positions.
+
+Projection itself is :func:`recon.distortion.project`: the COLMAP camera
+models in torch (kornia's camera models cover the pinhole and OpenCV's
+radial-tangential model only, and captures come from COLMAP). Captures are
+undistorted on load (:func:`recon.capture.load_capture`), so in practice the
+cameras are pinhole; distorted cameras project the same way.
+
+Conventions: pixel centres at integer coordinates (SPEC §2), ``uv = (u, v)``
+= (column, row); depths in the cameras' world units (metres in the head frame).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+from recon.camera import Camera
+from recon.distortion import project
+
+__all__ = [
+    "ViewMaps",
+    "project",
+    "head_depth",
+    "visibility",
+    "sample_maps",
+    "orientation_field",
+    "reference_visibility",
+    "nearest_points",
+]
+
+
+@dataclass
+class ViewMaps:
+    """What the losses compare against in one view (built by :func:`recon.fit`).
+
+    Attributes:
+        camera: the view's camera in the fitting frame.
+        field: ``(3, H, W)`` orientation field ``[w, w cos 2θ, w sin 2θ]``
+            (:func:`orientation_field`).
+        outside: ``(H, W)`` distance in pixels from each pixel to the hair
+            mask (0 inside the mask).
+        mask_pixels: ``(M, 2)`` float ``(u, v)`` pixels of the hair mask (a
+            seeded sample) that the strands should cover.
+        head_depth: ``(H, W)`` depth of the head surface (inf where none).
+        pixel_field: ``(M, 3)`` the orientation field at ``mask_pixels``.
+    """
+
+    camera: Camera
+    field: torch.Tensor
+    outside: torch.Tensor
+    mask_pixels: torch.Tensor
+    head_depth: torch.Tensor
+    pixel_field: torch.Tensor | None = None
+
+    def __post_init__(self) -> None:
+        if self.pixel_field is None:
+            px = self.mask_pixels.round().long()
+            self.pixel_field = self.field[:, px[:, 1], px[:, 0]].T.contiguous()
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return int(self.field.shape[1]), int(self.field.shape[2])
+
+
+def orientation_field(theta: np.ndarray, conf: np.ndarray, mask: np.ndarray) -> torch.Tensor:
+    """Doubled-angle orientation field of one view.
+
+    Args:
+        theta: ``(H, W)`` undirected angle in [0, π) (NaN where unmeasured).
+        conf: ``(H, W)`` confidence in [0, 1].
+        mask: ``(H, W)`` bool hair mask.
+
+    Returns:
+        ``(3, H, W)`` float32 ``[w, w cos 2θ, w sin 2θ]`` with ``w = conf`` inside
+        the mask where θ is finite and 0 elsewhere. Doubling the angle makes θ and
+        θ + π the same vector, so bilinear sampling never averages across the
+        0/π wrap-around.
+    """
+    theta = np.asarray(theta, dtype=np.float32)
+    if theta.ndim != 2 or np.shape(conf) != theta.shape or np.shape(mask) != theta.shape:
+        raise ValueError("theta, conf and mask must be (H, W) arrays of one size")
+    ok = np.isfinite(theta) & np.asarray(mask, dtype=bool)
+    w = np.where(ok, np.clip(np.nan_to_num(np.asarray(conf, np.float32)), 0.0, 1.0), 0.0)
+    t = np.where(ok, theta, 0.0)
+    return torch.from_numpy(np.stack([w, w * np.cos(2 * t), w * np.sin(2 * t)]).astype(np.float32))
+
+
+def head_depth(camera: Camera, vertices: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
+    """``(H, W)`` depth of a mesh (``vertices (V, 3)``, ``faces (F, 3)``) seen by
+    ``camera`` (inf where the mesh is not)."""
+    from recon.render import rasterize_triangles
+
+    uv, z = project(vertices.double(), camera)
+    depth, _, _ = rasterize_triangles(
+        torch.cat([uv, z[:, None]], 1).float(), faces.long(), camera.height, camera.width
+    )
+    return depth
+
+
+def _pixel(uv: torch.Tensor, height: int, width: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Nearest pixel of each ``uv (N, 2)`` and whether it lies in the image."""
+    iu, iv = uv[:, 0].round().long(), uv[:, 1].round().long()
+    inside = (iu >= 0) & (iu < width) & (iv >= 0) & (iv < height)
+    return iu.clamp(0, width - 1) + width * iv.clamp(0, height - 1), inside
+
+
+@torch.no_grad()
+def visibility(
+    uv: torch.Tensor,
+    depth: torch.Tensor,
+    head: torch.Tensor,
+    *,
+    cell: int = 4,
+    layer: float = 0.01,
+    head_margin: float = 0.003,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Which projected hair points a view sees.
+
+    Args:
+        uv: ``(N, 2)`` pixels; depth: ``(N,)`` along the optical axis.
+        head: ``(H, W)`` head depth map (inf where no head).
+        cell: z-buffer cell size in pixels (coarser than a pixel: the samples
+            are sparse, a strand every few pixels).
+        layer: thickness of the visible front layer (depth units): points
+            within ``layer`` of the nearest hair sample of their cell are seen.
+        head_margin: a point counts as behind the head when deeper than the
+            head surface by more than this.
+
+    Returns:
+        ``unoccluded (N,)``: in front of the camera, inside the image and not
+        behind the head; ``front (N,)``: unoccluded and in the front layer of
+        the hair.
+    """
+    if uv.ndim != 2 or uv.shape[1] != 2 or depth.shape != uv.shape[:1]:
+        raise ValueError(
+            f"uv must be (N, 2) and depth (N,), got {tuple(uv.shape)}, {tuple(depth.shape)}"
+        )
+    h, w = head.shape
+    pix, inside = _pixel(uv, h, w)
+    unoccluded = inside & (depth > 1e-6) & (depth <= head.reshape(-1)[pix] + head_margin)
+    cw, ch = (w + cell - 1) // cell, (h + cell - 1) // cell
+    cu = uv[:, 0].round().long().clamp(0, w - 1) // cell
+    cv = uv[:, 1].round().long().clamp(0, h - 1) // cell
+    key = cu + cw * cv
+    far = torch.full((cw * ch,), float("inf"), dtype=depth.dtype, device=depth.device)
+    zmin = far.scatter_reduce(0, key[unoccluded], depth[unoccluded], "amin", include_self=True)
+    front = unoccluded & (depth <= zmin[key] + layer)
+    return unoccluded, front
+
+
+def reference_visibility(uv, depth, head, *, cell=4, layer=0.01, head_margin=0.003):
+    """:func:`visibility` by plain Python loops (slow; for tests)."""
+    h, w = head.shape
+    n = len(uv)
+    unocc = [False] * n
+    zmin: dict[tuple[int, int], float] = {}
+    for i in range(n):
+        iu, iv = round(float(uv[i, 0])), round(float(uv[i, 1]))
+        if (
+            0 <= iu < w
+            and 0 <= iv < h
+            and depth[i] > 1e-6
+            and depth[i] <= head[iv, iu] + head_margin
+        ):
+            unocc[i] = True
+            key = (iu // cell, iv // cell)
+            zmin[key] = min(zmin.get(key, float("inf")), float(depth[i]))
+    front = [False] * n
+    for i in range(n):
+        if unocc[i]:
+            key = (round(float(uv[i, 0])) // cell, round(float(uv[i, 1])) // cell)
+            front[i] = float(depth[i]) <= zmin[key] + layer
+    return torch.tensor(unocc), torch.tensor(front)
+
+
+def sample_maps(maps: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
+    """Bilinear samples of ``maps (C, H, W)`` at ``uv (N, 2)`` -> ``(N, C)``.
+
+    Pixel centres are at integers (``align_corners=True``); outside the image
+    the border value is used. Differentiable in ``uv`` (and ``maps``).
+    """
+    if maps.ndim != 3 or uv.ndim != 2 or uv.shape[1] != 2:
+        raise ValueError(
+            f"maps must be (C, H, W) and uv (N, 2), got {tuple(maps.shape)}, {tuple(uv.shape)}"
+        )
+    c, h, w = maps.shape
+    scale = torch.tensor(
+        [2.0 / max(w - 1, 1), 2.0 / max(h - 1, 1)], dtype=uv.dtype, device=uv.device
+    )
+    grid = (uv * scale - 1.0).reshape(1, 1, -1, 2)
+    out = F.grid_sample(
+        maps[None].to(uv.dtype), grid, mode="bilinear", padding_mode="border", align_corners=True
+    )
+    return out[0, :, 0].T
+
+
+@torch.no_grad()
+def nearest_points(
+    uv: torch.Tensor, targets: torch.Tensor, height: int, width: int
+) -> torch.Tensor:
+    """Index of the nearest of ``uv (N, 2)`` for each of ``targets (M, 2)``,
+    to pixel accuracy, through a labelled distance transform of the points'
+    pixels (``O(H W)``; brute force is ``O(N M)``). Points outside the image
+    are ignored; with none inside, every index is 0.
+
+    Returns ``(M,)`` int64 indices into ``uv``.
+    """
+    import cv2
+
+    if uv.ndim != 2 or uv.shape[1] != 2 or targets.ndim != 2 or targets.shape[1] != 2:
+        raise ValueError("uv and targets must be (N, 2) and (M, 2)")
+    pix, inside = _pixel(uv, height, width)
+    m = len(targets)
+    if not bool(inside.any()):
+        return torch.zeros(m, dtype=torch.long, device=uv.device)
+    idx = torch.nonzero(inside)[:, 0]
+    owner = np.full(height * width, -1, dtype=np.int64)
+    owner[pix[idx].cpu().numpy()] = idx.cpu().numpy()  # one point per pixel (the last)
+    img = np.where(owner >= 0, 0, 1).astype(np.uint8).reshape(height, width)
+    _, labels = cv2.distanceTransformWithLabels(img, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
+    seeds = owner[np.flatnonzero(owner >= 0)]  # label k is the k-th zero pixel in raster order
+    t_pix, _ = _pixel(targets, height, width)
+    lab = labels.reshape(-1)[t_pix.cpu().numpy()] - 1
+    return torch.from_numpy(seeds[lab]).to(uv.device)

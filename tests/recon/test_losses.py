@@ -1,0 +1,136 @@
+"""recon.losses: values against hand computations, gradcheck in float64."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from recon.losses import (
+    code_prior,
+    coverage_loss,
+    huber,
+    latent_smoothness,
+    orientation_loss,
+    outside_loss,
+    penetration_loss,
+    robust_view_mean,
+)
+
+
+def _field(theta_deg: float, w: float = 1.0) -> torch.Tensor:
+    t = math.radians(theta_deg)
+    return torch.tensor([[w, w * math.cos(2 * t), w * math.sin(2 * t)]], dtype=torch.float64)
+
+
+@pytest.mark.parametrize(
+    "phi, theta, expected",
+    [(30.0, 30.0, 0.0), (0.0, 90.0, 1.0), (1.0, 179.0, math.sin(math.radians(2)) ** 2),
+     (10.0, 55.0, 0.5), (200.0, 20.0, 0.0)],
+)  # fmt: skip
+def test_orientation_loss_is_sin_squared_without_wraparound(phi, theta, expected):
+    d = 50.0 * torch.tensor(
+        [[math.cos(math.radians(phi)), math.sin(math.radians(phi))]], dtype=torch.float64
+    )
+    s, w = orientation_loss(d, _field(theta), eps=1e-9)
+    assert float(w) == 1.0
+    assert float(s) == pytest.approx(expected, abs=1e-9)
+
+
+def test_orientation_loss_weights_by_confidence_and_fades_end_on_segments():
+    d = torch.tensor([[10.0, 0.0], [0.0, 10.0]], dtype=torch.float64)
+    f = torch.cat([_field(90.0, 0.25), _field(0.0, 0.0)])
+    s, w = orientation_loss(d, f, eps=1e-9)
+    assert float(s) == pytest.approx(0.25) and float(w) == pytest.approx(0.25)
+    # a point-like projection (no angle) scores w/2: neither rewarded nor fitted to noise
+    s0, _ = orientation_loss(torch.zeros(1, 2, dtype=torch.float64), _field(0.0))
+    assert float(s0) == pytest.approx(0.5)
+
+
+def test_orientation_loss_gradcheck():
+    g = torch.Generator().manual_seed(0)
+    d = torch.randn(5, 2, dtype=torch.float64, generator=g).requires_grad_(True)
+    f = torch.rand(5, 3, dtype=torch.float64, generator=g).requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda d, f: orientation_loss(d, f)[0], (d, f))
+
+
+def test_orientation_loss_gradient_turns_segment_towards_the_measured_angle():
+    d = torch.tensor([[10.0, 1.0]], dtype=torch.float64, requires_grad=True)  # ~5.7 deg
+    orientation_loss(d, _field(45.0))[0].backward()
+    # rotating towards 45 deg (increasing y) lowers the loss
+    assert d.grad[0, 1] < 0
+
+
+def test_huber_and_outside_loss():
+    x = torch.tensor([0.0, 1.0, 2.0, 6.0], dtype=torch.float64)
+    assert huber(x, 2.0).tolist() == pytest.approx([0.0, 0.25, 1.0, 5.0])
+    assert float(outside_loss(x, 2.0)) == pytest.approx(6.25 / 4)
+    assert float(outside_loss(torch.zeros(0))) == 0.0
+    x.requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda x: outside_loss(x + 0.3, 2.0), (x,))
+    with pytest.raises(ValueError):
+        outside_loss(torch.zeros(3, 1))
+
+
+def test_coverage_loss_brute_force_and_given_nearest_agree_and_pull_the_nearest_point():
+    pts = torch.tensor(
+        [[0.0, 0.0], [10.0, 0.0], [30.0, 30.0]], dtype=torch.float64, requires_grad=True
+    )
+    targets = torch.tensor([[12.0, 0.0], [31.0, 30.0]], dtype=torch.float64)
+    a = coverage_loss(pts, targets, delta=4.0)
+    b = coverage_loss(pts, targets, delta=4.0, nearest=torch.tensor([1, 2]))
+    assert float(a.detach()) == pytest.approx(float(b.detach()))
+    assert float(a.detach()) == pytest.approx((0.5 * 4 / 4 + 0.5 * 1 / 4) / 2)
+    a.backward()
+    assert pts.grad[0].abs().sum() == 0  # not the nearest of any target
+    assert pts.grad[1, 0] < 0  # moves right, towards (12, 0)
+    assert torch.autograd.gradcheck(lambda p: coverage_loss(p, targets, 4.0), (pts,))
+
+
+def test_coverage_loss_edge_cases():
+    p = torch.zeros(2, 2)
+    assert float(coverage_loss(p, torch.zeros(0, 2))) == 0.0
+    assert float(coverage_loss(torch.zeros(0, 2), torch.zeros(3, 2))) == 1e3
+    with pytest.raises(ValueError):
+        coverage_loss(torch.zeros(2, 3), torch.zeros(2, 2))
+
+
+def test_penetration_loss():
+    sdf = torch.tensor([0.01, 0.002, 0.0, -0.003], dtype=torch.float64)
+    # mm^2: outside the margin nothing; 2 mm short -> 4; 5 mm short -> 25
+    assert float(penetration_loss(sdf, 0.002)) == pytest.approx((0 + 0 + 4 + 25) / 4)
+    sdf = torch.tensor([0.0005, -0.001], dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda s: penetration_loss(s), (sdf,))
+
+
+def test_priors_and_smoothness():
+    assert float(code_prior(torch.ones(2, 8))) == 1.0
+    valid = torch.zeros(4, 5, dtype=torch.bool)
+    valid[1:3, 1:4] = True
+    flat = torch.ones(1, 3, 4, 5)
+    assert float(latent_smoothness(flat, valid)) == 0.0
+    bumpy = flat.clone()
+    bumpy[0, :, 0, 0] = 100.0  # outside the valid texels: ignored
+    assert float(latent_smoothness(bumpy, valid)) == 0.0
+    bumpy[0, :, 1, 1] = 3.0  # inside: two of the 7 valid neighbour pairs differ by 2
+    assert float(latent_smoothness(bumpy, valid)) == pytest.approx(2 * 4.0 / 7)
+    m = torch.rand(1, 2, 4, 5, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda m: latent_smoothness(m, valid), (m,))
+    with pytest.raises(ValueError):
+        latent_smoothness(torch.zeros(3, 4, 5), valid)
+
+
+def test_robust_view_mean_downweights_outlier_views():
+    same = torch.full((6,), 0.2)
+    mean, w = robust_view_mean(same)
+    assert float(mean) == pytest.approx(0.2)
+    assert torch.allclose(w, w[0].expand(6))
+    losses = torch.tensor([0.1, 0.12, 0.11, 0.09, 0.1, 2.0], requires_grad=True)
+    mean, w = robust_view_mean(losses)
+    assert w[-1] < 0.05 * w[0]
+    assert float(mean.detach()) < 0.2  # the plain mean would be 0.42
+    mean.backward()
+    assert losses.grad[-1] < losses.grad[0]
+    with pytest.raises(ValueError):
+        robust_view_mean(torch.zeros(0))

@@ -1,0 +1,94 @@
+"""recon.project: visibility against the loop reference, bilinear sampling,
+nearest points against brute force, head depth of a sphere."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from recon.camera import Camera, look_at
+from recon.project import (
+    head_depth,
+    nearest_points,
+    orientation_field,
+    reference_visibility,
+    sample_maps,
+    visibility,
+)
+
+
+def test_orientation_field_doubles_the_angle_and_masks():
+    theta = np.array([[0.0, np.pi / 2], [np.pi / 4, np.nan]], dtype=np.float32)
+    conf = np.array([[1.0, 0.5], [2.0, 1.0]], dtype=np.float32)
+    mask = np.array([[True, True], [False, True]])
+    f = orientation_field(theta, conf, mask).numpy()
+    assert f.shape == (3, 2, 2)
+    np.testing.assert_allclose(f[:, 0, 0], [1.0, 1.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(f[:, 0, 1], [0.5, -0.5, 0.0], atol=1e-6)
+    np.testing.assert_allclose(f[:, 1, 0], 0.0)  # outside the mask
+    np.testing.assert_allclose(f[:, 1, 1], 0.0)  # unmeasured
+    with pytest.raises(ValueError):
+        orientation_field(theta, conf[:1], mask)
+
+
+def test_visibility_matches_the_loop_reference():
+    g = torch.Generator().manual_seed(1)
+    n, h, w = 400, 24, 32
+    uv = torch.rand(n, 2, generator=g) * torch.tensor([w + 6.0, h + 6.0]) - 3.0
+    depth = 1.0 + 0.05 * torch.rand(n, generator=g)
+    depth[:5] = -1.0  # behind the camera
+    head = torch.full((h, w), float("inf"))
+    head[:, : w // 2] = 1.02  # the left half of the image is covered by a head at 1.02
+    unocc, front = visibility(uv, depth, head, cell=4, layer=0.01)
+    ref_u, ref_f = reference_visibility(uv, depth, head, cell=4, layer=0.01)
+    assert torch.equal(unocc, ref_u) and torch.equal(front, ref_f)
+    assert not unocc[:5].any()
+    assert 0 < int(front.sum()) < int(unocc.sum()) < n
+    left = uv[:, 0].round() < w // 2
+    assert not (unocc & left & (depth > 1.02 + 0.003)).any()
+
+
+def test_sample_maps_is_bilinear_with_integer_pixel_centres():
+    maps = torch.arange(12, dtype=torch.float64).reshape(1, 3, 4)  # value = 4 v + u
+    uv = torch.tensor(
+        [[0.0, 0.0], [3.0, 2.0], [1.5, 0.5], [2.25, 1.0], [9.0, 1.0]], dtype=torch.float64
+    )
+    out = sample_maps(maps, uv)[:, 0]
+    assert out.tolist() == pytest.approx([0.0, 11.0, 3.5, 6.25, 7.0])  # border beyond the edge
+    uv = torch.tensor([[1.3, 0.7], [2.6, 1.2]], dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda p: sample_maps(maps, p), (uv,))
+    with pytest.raises(ValueError):
+        sample_maps(maps[0], uv)
+
+
+def test_nearest_points_agrees_with_brute_force_to_pixel_accuracy():
+    g = torch.Generator().manual_seed(2)
+    h, w = 60, 80
+    pts = torch.rand(150, 2, generator=g) * torch.tensor([w - 1.0, h - 1.0])
+    pts = torch.cat([pts, torch.tensor([[-50.0, 10.0]])])  # outside: never chosen
+    targets = torch.rand(300, 2, generator=g) * torch.tensor([w - 1.0, h - 1.0])
+    idx = nearest_points(pts, targets, h, w)
+    assert idx.max() < 150
+    fast = (pts[idx] - targets).norm(dim=1)
+    brute = torch.cdist(targets, pts).min(1).values
+    assert (fast <= brute + 2.0).all()  # both ends rounded to pixels
+    assert (fast - brute).mean() < 0.3
+    none = nearest_points(torch.full((3, 2), -10.0), targets, h, w)
+    assert torch.equal(none, torch.zeros(300, dtype=torch.long))
+
+
+def test_head_depth_of_a_sphere():
+    import trimesh
+
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.1)
+    R, t = look_at([0.0, 0.0, 1.0], [0.0, 0.0, 0.0])
+    K = np.array([[100.0, 0, 32], [0, 100.0, 32], [0, 0, 1]])
+    cam = Camera("c", K, R, t, 64, 64)
+    depth = head_depth(cam, torch.from_numpy(sphere.vertices), torch.from_numpy(sphere.faces))
+    assert depth.shape == (64, 64)
+    c = float(depth[32, 32])
+    assert c == pytest.approx(0.9, abs=2e-3)
+    assert math.isinf(float(depth[0, 0]))
