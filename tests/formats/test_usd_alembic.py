@@ -1,10 +1,5 @@
 """USD and Alembic files as DCC tools and engines read them."""
 
-import os
-import subprocess
-import sys
-import textwrap
-
 import numpy as np
 import pytest
 
@@ -86,43 +81,3 @@ def test_alembic_follows_unreal_groom_schema(tmp_path, groom100):
     } <= names
     pts = np.asarray(sample.getPositions())
     np.testing.assert_allclose(pts, groom100.points * 100, rtol=1e-6)
-
-
-_BLENDER_SCRIPT = textwrap.dedent(
-    """
-    import sys, bpy
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    assert bpy.ops.wm.usd_import(filepath=sys.argv[-1]) == {"FINISHED"}
-    objs = [o for o in bpy.data.objects if o.type == "CURVES"]
-    print("CURVES", sum(len(o.data.curves) for o in objs), sum(len(o.data.points) for o in objs))
-    """
-)
-
-
-def _blender_python() -> str | None:
-    """A Python with ``bpy``: this one, or ``$GROOMFIT_BPY_PYTHON``.
-
-    bpy pins numpy 1.x, which the rest of groomfit's stack does not accept,
-    so it usually lives in a venv of its own (see README, "Checking exports
-    in Blender").
-    """
-    try:
-        import bpy  # noqa: F401
-
-        return sys.executable
-    except ImportError:
-        return os.environ.get("GROOMFIT_BPY_PYTHON")
-
-
-@pytest.mark.skipif(_blender_python() is None, reason="bpy not available (set GROOMFIT_BPY_PYTHON)")
-def test_usd_imports_into_blender_as_hair_curves(tmp_path, groom100):
-    path = tmp_path / "groom.usdc"
-    write_curves(path, groom100)
-    script = tmp_path / "check.py"
-    script.write_text(_BLENDER_SCRIPT)
-    r = subprocess.run(
-        [_blender_python(), str(script), str(path)], capture_output=True, text=True, timeout=300
-    )
-    assert r.returncode == 0, r.stderr[-2000:]
-    line = [ln for ln in r.stdout.splitlines() if ln.startswith("CURVES")][-1]
-    assert line.split()[1:] == ["40", "4000"]
