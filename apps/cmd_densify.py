@@ -79,7 +79,9 @@ def add_parser(sub) -> None:
         "(e.g. `groomfit synth --roots guide`, `groomfit sample`); each goes to its nearest "
         "guide texel, texels without a guide are bald.",
     )
-    p.add_argument("guides", type=Path, help="groom file with the guide strands")
+    p.add_argument("guides", type=Path,
+                   help="groom file with the guide strands, or the codes.safetensors of "
+                   "`groomfit reconstruct` (its per-guide codes are decoded)")  # fmt: skip
     p.add_argument("-o", "--output", type=Path, required=True,
                    help="groom file to write (.usd .usdc .abc .ply .hair .data)")  # fmt: skip
     add_refine_flags(p)
@@ -182,8 +184,15 @@ def run(args) -> int:
     t0 = time.perf_counter()
     check_output(args.output)
     cfg = config_from_args(args)
-    curves = read_curves(args.guides)
-    guides = Strands.from_curves(curves)
+    if args.guides.suffix == ".safetensors":
+        from prior.model import GroomPrior, load_codes
+
+        prior = GroomPrior.load()
+        with torch.no_grad():
+            decoded = prior.decode_codes(load_codes(args.guides))
+        guides = decoded.groom(0)
+    else:
+        guides = Strands.from_curves(read_curves(args.guides))
     with torch.no_grad():
         gmap = guide_map(guides, what=str(args.guides))
         _log(f"read: {len(guides)} strands -> {int(gmap.present.sum())} guide texels")

@@ -12,6 +12,9 @@ def add_parser(sub) -> None:
     p = sub.add_parser("sample", help="sample a groom from the prior",
                        description="Draw a hairstyle code from N(0, I) with --seed and decode its guide strands.")  # fmt: skip
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--codes", type=Path, metavar="FILE",
+                   help="decode the fitted codes.safetensors of `groomfit reconstruct` instead of "
+                   "drawing a sample (edit it, e.g. with --densify flags)")  # fmt: skip
     p.add_argument(
         "-o",
         "--output",
@@ -29,8 +32,8 @@ def add_parser(sub) -> None:
     q = sub.add_parser("interpolate", help="interpolate between two grooms in the hairstyle latent space",
                        description="Encode two guide grooms (files, or sample seeds as seed:N) and write "
                        "K grooms along the line between their hairstyle codes.")  # fmt: skip
-    q.add_argument("a", help="groom file or seed:N")
-    q.add_argument("b", help="groom file or seed:N")
+    q.add_argument("a", help="groom file, seed:N or a codes.safetensors")
+    q.add_argument("b", help="groom file, seed:N or a codes.safetensors")
     q.add_argument(
         "--steps", type=int, default=5, help="grooms to write, ends included (default 5)"
     )
@@ -61,6 +64,13 @@ def _code(prior, spec: str):
     from prior.formats import read_curves
     from prior.strands import Strands
 
+    if spec.endswith(".safetensors"):
+        from prior.model import load_codes
+
+        codes = load_codes(spec)
+        if "h" not in codes:
+            raise GroomfitError(f"{spec}: holds no hairstyle code h (a --mode points fit)")
+        return codes["h"]
     if spec.startswith("seed:"):
         try:
             return prior.sample(int(spec[5:]))
@@ -79,12 +89,26 @@ def _code(prior, spec: str):
     return prior.encode(strands, present)
 
 
+def _guides(prior, args):
+    """The guides ``groomfit sample`` writes: the fitted codes, or a sample."""
+    if args.codes is not None:
+        from prior.model import load_codes
+
+        return prior.decode_codes(load_codes(args.codes))
+    return prior.decode(prior.sample(args.seed))
+
+
+def _what(args) -> str:
+    return f"codes {args.codes}" if args.codes is not None else f"sample seed {args.seed}"
+
+
 def run_sample(args) -> int:
     import time
 
     import torch
 
     from apps.cli import print_json
+    from prior.formats import write_curves
     from prior.model import GroomPrior
 
     t0 = time.perf_counter()
@@ -97,9 +121,9 @@ def run_sample(args) -> int:
         cfg = config_from_args(args)
         with torch.no_grad():
             t = time.perf_counter()
-            gmap = guide_map(prior.decode(prior.sample(args.seed)), head=prior.head)
+            gmap = guide_map(_guides(prior, args), head=prior.head)
             decode_s = time.perf_counter() - t
-            print(f"sample seed {args.seed}: {int(gmap.present.sum())} guides in {decode_s:.1f} s",
+            print(f"{_what(args)}: {int(gmap.present.sum())} guides in {decode_s:.1f} s",
                   file=sys.stderr, flush=True)  # fmt: skip
             groom, summary = densify(gmap, args, cfg, head=prior.head)
         summary["seconds"] = {"decode": decode_s, **summary["seconds"]}
@@ -107,11 +131,14 @@ def run_sample(args) -> int:
         write_and_report(groom, summary, args, t0)
         return 0
     with torch.no_grad():
-        n = _write(prior, prior.sample(args.seed), args.output, args.units)
+        groom = _guides(prior, args).groom(0)
+        args.output.parent.mkdir(parents=True, exist_ok=True)
+        write_curves(args.output, groom.to_curves(guide=True), units=args.units)
+    n = len(groom)
     if args.json:
         print_json({"seed": args.seed, "strands": n, "output": str(args.output)})
     else:
-        print(f"sample seed {args.seed}: {n} guide strands; wrote {args.output}")
+        print(f"{_what(args)}: {n} guide strands; wrote {args.output}")
     return 0
 
 

@@ -134,6 +134,21 @@ class GroomPrior:
         bald[:, 0, self.texels[:, 0], self.texels[:, 1]] = (~present).float()
         return self.hairstyle_vae.encode(maps, bald, self.scalp)[0]
 
+    def decode_codes(self, codes: dict[str, torch.Tensor]) -> Guides:
+        """Guides of a fitted codes file (:func:`load_codes`): the per-guide
+        latent-map and baldness when present (the reconstruction's stage 3),
+        else the hairstyle code ``h`` decoded."""
+        if "latent_map" in codes and bool(codes["latent_map"].abs().sum() > 0):
+            m = codes["latent_map"].to(self.roots.device).float()
+            bald = codes["baldness"].to(self.roots.device).float()[:, 0]
+            lat = m[:, :, self.texels[:, 0], self.texels[:, 1]].transpose(1, 2)
+            strands = self.decode_latents(lat)
+            present = bald[:, self.texels[:, 0], self.texels[:, 1]] <= 0.5
+            return Guides(strands, present, bald, lat)
+        if "h" not in codes:
+            raise GroomfitError("the codes file has neither a latent-map nor a hairstyle code h")
+        return self.decode(codes["h"].to(self.roots.device).float())
+
     @staticmethod
     def interpolate(h1: torch.Tensor, h2: torch.Tensor, t: float | torch.Tensor) -> torch.Tensor:
         """Linear interpolation of hairstyle codes (t = 0 gives h1)."""
@@ -143,3 +158,47 @@ class GroomPrior:
     def arithmetic(h1: torch.Tensor, h2: torch.Tensor, h3: torch.Tensor) -> torch.Tensor:
         """``h1 - h2 + h3``: apply the difference between h1 and h2 to h3."""
         return h1 - h2 + h3
+
+
+CODES_KEYS = {"h": (1, 512), "latent_map": (1, 64, 24, 32), "baldness": (1, 1, 24, 32)}
+
+
+def save_codes(path: str | Path, codes: dict[str, torch.Tensor], **meta) -> None:
+    """Write fitted codes (``h (1, 512)``, ``latent_map (1, 64, 24, 32)``,
+    ``baldness (1, 1, 24, 32)`` with 1 = bald; any subset) as safetensors, with
+    ``meta`` (JSON-able) in the metadata."""
+    import json
+
+    from safetensors.torch import save_file
+
+    for k, v in codes.items():
+        if k not in CODES_KEYS or tuple(v.shape) != CODES_KEYS[k]:
+            raise ValueError(f"codes[{k!r}] must be one of {CODES_KEYS} with its shape")
+    save_file(
+        {k: v.detach().cpu().float().contiguous() for k, v in codes.items()},
+        str(path),
+        metadata={"groomfit": json.dumps({"kind": "codes", **meta})},
+    )
+
+
+def load_codes(path: str | Path) -> dict[str, torch.Tensor]:
+    """Read a codes file written by :func:`save_codes` (``groomfit reconstruct``'s
+    ``codes.safetensors``); raises :class:`GroomfitError` for anything else."""
+    import json
+
+    from safetensors import safe_open
+
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            meta = json.loads((f.metadata() or {}).get("groomfit", "{}"))
+            codes = {k: f.get_tensor(k) for k in f.keys()}
+    except FileNotFoundError:
+        raise GroomfitError(f"{path}: no such file") from None
+    except Exception as e:  # safetensors raises its own error types
+        raise GroomfitError(f"{path}: not a safetensors file ({e})") from None
+    if meta.get("kind") != "codes":
+        raise GroomfitError(f"{path}: not a groomfit codes file (from `groomfit reconstruct`)")
+    for k, v in codes.items():
+        if k in CODES_KEYS and tuple(v.shape) != CODES_KEYS[k]:
+            raise GroomfitError(f"{path}: {k} has shape {tuple(v.shape)}, expected {CODES_KEYS[k]}")
+    return codes
