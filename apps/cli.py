@@ -20,10 +20,12 @@ from apps import (
     cmd_calibrate,
     cmd_convert,
     cmd_dataset,
+    cmd_demo,
     cmd_densify,
     cmd_eval,
     cmd_head,
     cmd_orient,
+    cmd_reconstruct,
     cmd_render,
     cmd_sample,
     cmd_synth,
@@ -32,6 +34,8 @@ from apps import (
 from prior import GroomfitError
 
 COMMANDS = (
+    cmd_demo,
+    cmd_reconstruct,
     cmd_head,
     cmd_convert,
     cmd_synth,

@@ -268,9 +268,40 @@ def method_retrieval(capture_dir: Path, work: Path, seeds_per_category: int = 2)
     return _to_capture(dense, matrix)
 
 
+def _method_fit(mode: str, capture_dir: Path, work: Path) -> Curves:
+    """:func:`recon.fit.reconstruct` with the default (``fast``) preset in ``mode``;
+    the groom comes back in the capture frame."""
+    from prior.formats import read_curves
+    from recon.fit import preset_config, reconstruct
+
+    cfg = preset_config("fast", mode=mode, report=mode == "full")
+    result = reconstruct(capture_dir, Path(work) / mode, cfg, overwrite=True, progress=False)
+    return read_curves(result.paths["groom_data"])
+
+
+def method_points(capture_dir: Path, work: Path) -> Curves:
+    """Prior-free: the guide points themselves optimised from straight strands
+    with the reconstruction's image losses (plus bending/stretching
+    regularisers), then densified like the full pipeline."""
+    return _method_fit("points", capture_dir, work)
+
+
+def method_hairstyle(capture_dir: Path, work: Path) -> Curves:
+    """The hairstyle code alone: stages 0-2 of the reconstruction, then densified."""
+    return _method_fit("hairstyle", capture_dir, work)
+
+
+def method_full(capture_dir: Path, work: Path) -> Curves:
+    """The full reconstruction (``groomfit reconstruct``, fast preset, with its report)."""
+    return _method_fit("full", capture_dir, work)
+
+
 METHODS: dict[str, Callable[[Path, Path], Curves]] = {
     "mean": method_mean,
     "retrieval": method_retrieval,
+    "points": method_points,
+    "hairstyle": method_hairstyle,
+    "full": method_full,
 }
 
 

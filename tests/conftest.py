@@ -8,8 +8,12 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
-import pytest
+# Passive OpenMP waits, as `groomfit` itself sets them (apps/cli.py): spinning
+# threads make torch ~10x slower while other processes share the cores.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 REAL_DEV = REPO.parent / "shared" / "data" / "real-dev"

@@ -1,0 +1,1040 @@
+"""The reconstruction: a capture folder in, a dense groom and its report out.
+
+Stages (SPEC §3.9), each checkpointed in ``OUT/checkpoints/`` so that
+:func:`reconstruct` with ``resume=True`` continues after a crash or a kill:
+
+0. ``load``      -- read the capture, resize to ``max_image_size``, compute
+   orientation maps (saved in ``OUT/orient/``).
+1. ``align``     -- place the template head in the capture (``OUT/head_transform.json``;
+   a ``head_transform.json`` in the capture overrides the solver).
+2. ``hairstyle`` -- the hairstyle code h: the best of ``candidates`` prior
+   samples and the encoded grooms of the procedural bank (every recipe of
+   the prior's training data, see :func:`hairstyle_bank`) under the image
+   loss, then gradient descent on h.
+3. ``strands``   -- the per-guide strand codes (the latent-map at the scalp
+   texels), initialised from h's decoding; then guides whose strands fall
+   mostly outside the hair masks are marked bald.
+4. ``densify``   -- guides -> ~150K strands (:mod:`prior.densify` upsampling +
+   :mod:`prior.refine`); the dense groom is written as ``groom.data``.
+5. ``export``    -- ``groom.usd`` (+ ``groom.abc`` with the Alembic extra),
+   ``guides.usd``, ``codes.safetensors``, ``metrics.json``, ``report.html``.
+
+The fit runs in the template head frame: the cameras are re-expressed there
+(:meth:`recon.align.HeadAlignment.head_frame_cameras`), the prior decodes
+there, and the outputs are mapped back to the capture frame (or written in the
+head frame with ``export_frame="head"``).
+
+Objective per view ``v`` (:mod:`recon.losses`): orientation of the front
+layer of strands against the measured orientation field, outside-the-mask
+distance of every point the head does not hide, coverage of the mask;
+combined over views by :func:`recon.losses.robust_view_mean`; plus the head
+penetration penalty and the prior terms. ``mode`` selects the variants the
+benchmark compares: ``"full"`` (all stages), ``"hairstyle"`` (stage 3
+skipped: the hairstyle code alone), ``"points"`` (no prior: the guide points
+themselves are optimised from straight strands with the same image losses).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from prior import GroomfitError
+from prior.refine import RefineConfig
+from recon.losses import (
+    code_prior,
+    coverage_loss,
+    latent_prior,
+    latent_smoothness,
+    orientation_loss,
+    outside_loss,
+    penetration_loss,
+    robust_view_mean,
+)
+from recon.project import (
+    ViewMaps,
+    nearest_points,
+    orientation_field,
+    project,
+    sample_maps,
+    visibility,
+)
+
+__all__ = [
+    "STAGES",
+    "PRESETS",
+    "FitConfig",
+    "FitResult",
+    "Objective",
+    "hairstyle_bank",
+    "reconstruct",
+]
+
+STAGES = ("load", "align", "hairstyle", "strands", "densify", "export")
+CHECKPOINT_VERSION = 1
+
+
+@dataclass
+class FitConfig:
+    """Settings of a reconstruction (``preset`` picks the step counts).
+
+    Loss weights multiply terms in these units: orientation ``sin²`` (0..1),
+    outside and coverage distances in pixels of a 512-pixel image (Huber),
+    penetration in mm², code priors per dimension.
+    """
+
+    preset: str = "fast"
+    mode: str = "full"  # "full", "hairstyle" (code only) or "points" (prior-free)
+    seed: int = 0
+    device: str = "cpu"
+    max_image_size: int = 512  # views are downscaled so the long side fits
+    candidates: int = 64  # prior samples tried as the initial h
+    bank: bool = True  # also try the encoded procedural-groom bank
+    hairstyle_steps: int = 60
+    strand_steps: int = 80
+    point_steps: int = 250  # mode "points"
+    lr_hairstyle: float = 0.05  # Adam, h in standard units
+    lr_strands: float = 0.01  # Adam, strand latents (std ~0.16)
+    lr_points: float = 0.002  # Adam, metres
+    point_stride: int = 3  # every 3rd of the 100 points of a strand enters the losses
+    interpolate: int = 2  # image terms also see guides bilinearly upsampled x this (0: guides only)
+    coverage_pixels: int = 800  # sampled mask pixels per view
+    orientation_weight: float = 1.0
+    outside_weight: float = 0.2
+    coverage_weight: float = 0.005
+    penetration_weight: float = 0.01
+    code_weight: float = 1e-3
+    latent_weight: float = 1e-3
+    smoothness_weight: float = 0.3
+    anchor_weight: float = 0.05  # drift from each stage's start, per cm² (a trust region)
+    point_smoothness_weight: float = 1e3  # mode "points": bending and stretching
+    prune_outside: float = 0.6  # guides with this fraction of points outside the masks go bald
+    checkpoint_every: int = 25
+    upsample: str = "bilinear"
+    refine: RefineConfig = field(default_factory=RefineConfig)
+    export_frame: str = "capture"  # or "head" (template frame, metres)
+    report: bool = True
+
+    def validate(self) -> FitConfig:
+        if self.preset not in PRESETS:
+            raise GroomfitError(f"preset must be one of {', '.join(PRESETS)}, not {self.preset!r}")
+        if self.mode not in ("full", "hairstyle", "points"):
+            raise GroomfitError(f"mode must be full, hairstyle or points, not {self.mode!r}")
+        if self.export_frame not in ("capture", "head"):
+            raise GroomfitError("export frame must be 'capture' or 'head'")
+        for name in ("hairstyle_steps", "strand_steps", "point_steps", "candidates"):
+            if getattr(self, name) < 0:
+                raise GroomfitError(f"{name.replace('_', '-')} must be >= 0")
+        if self.max_image_size < 32:
+            raise GroomfitError("max image size must be at least 32 pixels")
+        if not 1 <= self.point_stride <= 33 or self.checkpoint_every < 1:
+            raise GroomfitError("point stride must be 1..33 and checkpoint-every >= 1")
+        self.refine.validate()
+        return self
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["refine"] = {k: (list(v) if isinstance(v, tuple) else v) for k, v in d["refine"].items()}
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> FitConfig:
+        d = dict(d)
+        r = dict(d.pop("refine", {}))
+        if "resolution" in r:
+            r["resolution"] = tuple(r["resolution"])
+        return cls(**d, refine=RefineConfig(**r))
+
+
+PRESETS: dict[str, dict] = {
+    "fast": {},
+    "quality": {
+        "candidates": 256,
+        "hairstyle_steps": 150,
+        "strand_steps": 250,
+        "point_steps": 600,
+        "point_stride": 2,
+        "coverage_pixels": 2000,
+    },
+}
+
+
+def preset_config(preset: str = "fast", **overrides) -> FitConfig:
+    """A :class:`FitConfig` of ``preset`` with ``overrides`` applied."""
+    if preset not in PRESETS:
+        raise GroomfitError(f"preset must be one of {', '.join(PRESETS)}, not {preset!r}")
+    return replace(FitConfig(preset=preset, **PRESETS[preset]), **overrides).validate()
+
+
+@dataclass
+class FitResult:
+    """What :func:`reconstruct` produced: ``paths`` (name -> file), the
+    ``metrics`` written to ``metrics.json``, and the dense groom's strand count."""
+
+    out_dir: Path
+    paths: dict[str, Path]
+    metrics: dict
+    strands: int
+
+
+# ----------------------------------------------------------------------------- objective
+
+
+class BilinearGuides:
+    """Differentiable bilinear interpolation of guides onto a finer scalp map.
+
+    The image terms see the groom as the densification will make it: a
+    sparse set of 320 guides leaves gaps that the coverage term would
+    otherwise close by spreading the guides apart. This is the bilinear
+    upsampling of :func:`prior.densify.upsample` (scalp frame: neighbour
+    displacements rotated to the dense texel's normal), precomputed for one
+    baldness pattern so that it is a fixed linear map of the guide points.
+
+    Args:
+        present: ``(T,)`` bool guides with hair.
+        resolution: the finer map (default 48 x 64: ~4 strands per guide).
+        head: the template head.
+    """
+
+    def __init__(self, present: torch.Tensor, resolution=(48, 64), head=None) -> None:
+        from prior.densify import ROOT_OFFSET, _minimal_rotations, neighbours
+
+        nb = neighbours(tuple(resolution), head)
+        dev = present.device
+        on = nb.index >= 0
+        idx = nb.index.clamp(min=0)
+        here = present.cpu()[idx] & on
+        bald = (nb.weights * (on & ~here)).sum(1) > 0.5
+        keep = ~bald & here.any(1)
+        w = nb.weights[keep] * here[keep]
+        self.weights = (w / w.sum(1, keepdim=True).clamp(min=1e-12)).to(dev)
+        self.index = idx[keep].to(dev)
+        self.rot = _minimal_rotations(nb.guide_normals[idx[keep]], nb.normals[keep][:, None]).to(
+            dev
+        )
+        self.base = (nb.roots[keep] + ROOT_OFFSET * nb.normals[keep]).to(dev)
+
+    def __len__(self) -> int:
+        return len(self.base)
+
+    def __call__(self, strands: torch.Tensor, points: torch.Tensor | None = None) -> torch.Tensor:
+        """Guides ``(T, 100, 3)`` -> interpolated strands ``(K, P, 3)`` at the
+        point indices ``points (P,)`` (default all 100)."""
+        disp = strands - strands[:, :1]
+        if points is not None:
+            disp = disp[:, points]
+        x = torch.einsum("kcij,kcpj->kcpi", self.rot.to(disp.dtype), disp[self.index])
+        out = torch.einsum("kc,kcpi->kpi", self.weights.to(disp.dtype), x)
+        return out + self.base.to(disp.dtype)[:, None]
+
+
+class Objective:
+    """The image + scene loss of a set of guide strands.
+
+    Args:
+        views: the per-view targets (fitting frame).
+        scale: ``(3,)`` per-axis head scale: points of the template frame are
+            multiplied by it before projection (see :class:`recon.align.HeadAlignment`).
+        sdf: the template head's :class:`prior.sdf.SDFGrid`.
+        cfg: weights and sampling.
+    """
+
+    def __init__(self, views: list[ViewMaps], scale: torch.Tensor, sdf, cfg: FitConfig) -> None:
+        self.views, self.scale, self.sdf, self.cfg = views, scale, sdf, cfg
+        self._interp: tuple[bytes, BilinearGuides] | None = None
+        self.index = torch.arange(0, 100, cfg.point_stride)
+        if self.index[-1] != 99:
+            self.index = torch.cat([self.index, torch.tensor([99])])
+
+    def view_terms(self, pts: torch.Tensor, view: ViewMaps) -> dict[str, torch.Tensor]:
+        """Loss terms of one view for ``pts (n, l, 3)`` in the fitting frame."""
+        n, k, _ = pts.shape
+        h, w = view.size
+        px = 512.0 / max(h, w)
+        uv, z = project(pts.reshape(-1, 3), view.camera)
+        unocc, front = visibility(uv, z, view.head_depth)
+        out_d = sample_maps(view.outside[None], uv[unocc])[:, 0] * px
+        seen_uv = uv[unocc]
+        near = nearest_points(seen_uv, view.mask_pixels, h, w)
+        terms = {
+            "outside": outside_loss(out_d),
+            "coverage": coverage_loss(seen_uv * px, view.mask_pixels * px, nearest=near),
+        }
+        uv2, f2 = uv.reshape(n, k, 2), front.reshape(n, k)
+        seen = f2[:, 1:] & f2[:, :-1]
+        a, b = uv2[:, :-1][seen], uv2[:, 1:][seen]
+        if len(a):
+            # per mask pixel, the nearest front segment: normalised by the pixels'
+            # confidence (fixed), so hiding or dropping segments cannot lower it
+            near = nearest_points(0.5 * (a + b), view.mask_pixels, h, w)
+            s, wsum = orientation_loss((b - a)[near], view.pixel_field)
+            terms["orientation"] = s / (wsum + 1e-6)
+        else:
+            terms["orientation"] = 0.5 + 0.0 * uv.sum()
+        return terms
+
+    def __call__(self, strands: torch.Tensor, present: torch.Tensor):
+        """``strands (T, 100, 3)`` template frame, ``present (T,)`` bool ->
+        ``(total, terms)``: the scalar loss and a dict of floats (per-term means
+        over views, ``view_losses``, ``view_weights``)."""
+        cfg = self.cfg
+        pts = strands[present][:, self.index]
+        if len(pts) == 0:
+            raise GroomfitError("no guide strand left to fit (everything bald)")
+        seen = pts
+        if cfg.interpolate:
+            key = present.cpu().numpy().tobytes()
+            if self._interp is None or self._interp[0] != key:
+                res = (24 * cfg.interpolate, 32 * cfg.interpolate)
+                self._interp = (key, BilinearGuides(present, res))
+            seen = torch.cat([pts, self._interp[1](strands, self.index.to(strands.device))])
+        fit_pts = seen * self.scale
+        per_view, sums = [], {"orientation": 0.0, "outside": 0.0, "coverage": 0.0}
+        for view in self.views:
+            t = self.view_terms(fit_pts, view)
+            per_view.append(
+                cfg.orientation_weight * t["orientation"]
+                + cfg.outside_weight * t["outside"]
+                + cfg.coverage_weight * t["coverage"]
+            )
+            for k in sums:
+                sums[k] += float(t[k].detach()) / len(self.views)
+        losses = torch.stack(per_view)
+        image, weights = robust_view_mean(losses)
+        pen = penetration_loss(self.sdf(pts[:, 1:].reshape(-1, 3)))
+        total = image + cfg.penetration_weight * pen
+        terms = dict(sums, image=float(image.detach()), penetration=float(pen.detach()))
+        terms["view_losses"] = [round(float(x), 5) for x in losses.detach()]
+        terms["view_weights"] = [round(float(x), 4) for x in weights]
+        return total, terms
+
+
+# ----------------------------------------------------------------------------- the bank
+
+
+def hairstyle_bank(prior, seeds_per_category: int = 2, progress: bool = False) -> torch.Tensor:
+    """``(R * seeds, 512)`` hairstyle codes of the procedural training grooms
+    (every recipe, training seeds ``0 .. seeds_per_category - 1``), encoded by
+    the prior; cached next to the template head, keyed by the weights."""
+    from prior.head import cache_dir
+    from prior.synth import RECIPES, generate
+    from prior.weights import WEIGHTS_DIR
+
+    digest = hashlib.sha256()
+    for name in ("strand_vae.safetensors", "hairstyle_vae.safetensors"):
+        p = WEIGHTS_DIR / name
+        if p.exists():
+            digest.update(p.read_bytes())
+    path = cache_dir() / f"hairstyle_bank_{seeds_per_category}_{digest.hexdigest()[:12]}.npy"
+    if path.exists():
+        try:
+            return torch.from_numpy(np.load(path))
+        except (OSError, ValueError):
+            pass  # a damaged cache is rebuilt
+    lookup = {(int(r), int(c)): i for i, (r, c) in enumerate(prior.texels.cpu().numpy())}
+    codes = []
+    from tqdm import tqdm
+
+    jobs = [(c, s) for c in RECIPES for s in range(seeds_per_category)]
+    for category, seed in tqdm(jobs, desc="prior bank", unit="groom", disable=not progress):
+        g = generate(category, seed, roots="guide")
+        strands = prior.roots.cpu()[:, None, :].repeat(1, 100, 1).clone()
+        present = torch.zeros(len(prior.texels), dtype=torch.bool)
+        idx = torch.tensor([lookup[(int(r), int(c))] for r, c in g.texels])
+        strands[idx] = g.strands.points
+        present[idx] = True
+        with torch.no_grad():
+            codes.append(prior.encode(strands[None].to(prior.roots.device), present[None]).cpu())
+    bank = torch.cat(codes).float()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(f".tmp{os.getpid()}.npy")
+    np.save(tmp, bank.numpy())
+    os.replace(tmp, path)
+    return bank
+
+
+# ----------------------------------------------------------------------------- checkpoints
+
+
+class _Checkpoints:
+    """``OUT/checkpoints/state.json`` (progress, config, history) plus one
+    safetensors file per optimisation stage (parameters + Adam state)."""
+
+    def __init__(self, out: Path) -> None:
+        self.dir = out / "checkpoints"
+        self.state_path = self.dir / "state.json"
+
+    def exists(self) -> bool:
+        return self.state_path.is_file()
+
+    def load_state(self) -> dict:
+        try:
+            state = json.loads(self.state_path.read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise GroomfitError(f"{self.state_path}: unreadable checkpoint ({e})") from None
+        if state.get("version") != CHECKPOINT_VERSION:
+            raise GroomfitError(f"{self.state_path}: checkpoint of another groomfit version")
+        return state
+
+    def save_state(self, state: dict) -> None:
+        self.dir.mkdir(parents=True, exist_ok=True)
+        tmp = self.state_path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(state, indent=1) + "\n")
+        os.replace(tmp, self.state_path)
+
+    def save_tensors(self, name: str, tensors: dict[str, torch.Tensor]) -> None:
+        from safetensors.torch import save_file
+
+        self.dir.mkdir(parents=True, exist_ok=True)
+        path = self.dir / f"{name}.safetensors"
+        tmp = path.with_suffix(".tmp")
+        save_file({k: v.detach().cpu().contiguous() for k, v in tensors.items()}, str(tmp))
+        os.replace(tmp, path)
+
+    def load_tensors(self, name: str) -> dict[str, torch.Tensor] | None:
+        from safetensors.torch import load_file
+
+        path = self.dir / f"{name}.safetensors"
+        return load_file(str(path)) if path.is_file() else None
+
+
+def _adam_tensors(opt: torch.optim.Adam, param: torch.Tensor) -> dict[str, torch.Tensor]:
+    st = opt.state.get(param, {})
+    if not st:
+        return {}
+    return {
+        "adam_step": st["step"].reshape(1).float(),
+        "adam_m": st["exp_avg"],
+        "adam_v": st["exp_avg_sq"],
+    }
+
+
+def _restore_adam(opt: torch.optim.Adam, param: torch.Tensor, saved: dict) -> None:
+    if "adam_m" in saved:
+        opt.state[param] = {
+            "step": saved["adam_step"].reshape(()).to(torch.float32),
+            "exp_avg": saved["adam_m"].to(param.device),
+            "exp_avg_sq": saved["adam_v"].to(param.device),
+        }
+
+
+# ----------------------------------------------------------------------------- stages
+
+
+def _log(progress: bool, line: str) -> None:
+    if progress:
+        import sys
+
+        print(line, file=sys.stderr, flush=True)
+
+
+def _resized_views(capture, max_size: int):
+    import cv2
+
+    from recon.capture import View
+
+    views = []
+    for v in capture.views:
+        h, w = v.mask.shape
+        f = min(1.0, max_size / max(h, w))
+        if f < 1.0:
+            nh, nw = max(1, round(h * f)), max(1, round(w * f))
+            img = cv2.resize(v.image, (nw, nh), interpolation=cv2.INTER_AREA)
+            mask = (
+                cv2.resize(v.mask.astype(np.uint8), (nw, nh), interpolation=cv2.INTER_NEAREST) > 0
+            )
+            views.append(View(v.camera.resized(nh, nw), img, mask, v.stem))
+        else:
+            views.append(v)
+    return views
+
+
+def _orientations(views, out: Path, progress: bool):
+    """Orientation maps of every view, from ``out/orient`` when already there."""
+    from recon.orientation import load_orientation, orientation_maps, save_orientation
+
+    folder = out / "orient"
+    folder.mkdir(parents=True, exist_ok=True)
+    result = []
+    from tqdm import tqdm
+
+    for v in tqdm(views, desc="orientation", unit="view", disable=not progress):
+        try:
+            theta, conf = load_orientation(folder, v.stem)
+            if theta.shape == v.mask.shape:
+                result.append((theta, conf))
+                continue
+        except (GroomfitError, OSError, ValueError):
+            pass
+        theta, conf = orientation_maps(v.image[None], v.mask[None])
+        theta, conf = np.asarray(theta[0]), np.asarray(conf[0])
+        save_orientation(folder, v.stem, theta, conf)
+        result.append((theta, conf))
+    return result
+
+
+def _alignment(capture, out: Path, seed: int):
+    from recon.align import align_head, load_head_alignment, save_head_transform
+
+    saved = out / "head_transform.json"
+    if saved.is_file():
+        return load_head_alignment(saved)
+    if (capture.root / "head_transform.json").is_file():
+        alignment = load_head_alignment(capture.root / "head_transform.json")
+    else:
+        alignment = align_head(
+            points=capture.points,
+            masks=[v.mask for v in capture.views] if capture.points is None else None,
+            cameras=capture.cameras,
+            seed=seed,
+        )
+    save_head_transform(saved, alignment)
+    return alignment
+
+
+def _view_maps(views, orientations, alignment, head, cfg: FitConfig, device) -> list[ViewMaps]:
+    import cv2
+
+    cams = alignment.head_frame_cameras([v.camera for v in views])
+    scale = torch.as_tensor(alignment.per_axis_scale, dtype=torch.float64)
+    verts = torch.from_numpy(np.asarray(head.mesh.vertices)) * scale
+    faces = torch.from_numpy(np.asarray(head.mesh.faces))
+    rng = np.random.default_rng([cfg.seed, 11])
+    maps = []
+    from recon.project import head_depth
+
+    for v, cam, (theta, conf) in zip(views, cams, orientations, strict=True):
+        mask = v.mask.astype(bool)
+        if not mask.any():
+            raise GroomfitError(f"view {v.stem}: the hair mask is empty")
+        outside = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 5)
+        rows, cols = np.nonzero(mask)
+        pick = rng.choice(len(rows), size=min(cfg.coverage_pixels, len(rows)), replace=False)
+        pick.sort()
+        maps.append(
+            ViewMaps(
+                camera=cam,
+                field=orientation_field(theta, conf, mask).to(device),
+                outside=torch.from_numpy(outside).to(device),
+                mask_pixels=torch.from_numpy(
+                    np.stack([cols[pick], rows[pick]], 1).astype(np.float32)
+                ).to(device),
+                head_depth=head_depth(cam, verts, faces).to(device),
+            )
+        )
+    return maps
+
+
+def _optimise(
+    name: str,
+    param: torch.Tensor,
+    loss_fn: Callable[[torch.Tensor], tuple[torch.Tensor, dict]],
+    steps: int,
+    lr: float,
+    ckpt: _Checkpoints,
+    state: dict,
+    progress: bool,
+    on_step: Callable[[str, int], None] | None,
+) -> torch.Tensor:
+    """Adam on ``param`` for ``steps`` steps, checkpointing every
+    ``checkpoint_every`` steps into ``ckpt`` (``name``); resumes from there.
+    A non-finite loss or parameter reverts the step and halves the learning rate."""
+    from tqdm import tqdm
+
+    every = state["config"]["checkpoint_every"]
+    param = param.detach().clone().requires_grad_(True)
+    opt = torch.optim.Adam([param], lr=lr)
+    start = 0
+    saved = ckpt.load_tensors(name)
+    hist = state["history"].setdefault(name, [])
+    if saved is not None:
+        with torch.no_grad():
+            param.copy_(saved["param"].to(param.device))
+        _restore_adam(opt, param, saved)
+        start = int(saved["step"].item())
+        for group in opt.param_groups:
+            group["lr"] = float(saved["lr"].item())
+        del hist[start:]
+    bad = 0
+    bar = tqdm(total=steps, initial=start, desc=name, unit="step", disable=not progress)
+    for step in range(start, steps):
+        if on_step is not None:
+            on_step(name, step)
+        last = param.detach().clone()
+        opt.zero_grad(set_to_none=True)
+        loss, _ = loss_fn(param)
+        ok = bool(torch.isfinite(loss))
+        if ok:
+            loss.backward()
+            ok = param.grad is not None and bool(torch.isfinite(param.grad).all())
+        if ok:
+            opt.step()
+            ok = bool(torch.isfinite(param).all())
+        if not ok:
+            bad += 1
+            with torch.no_grad():
+                param.copy_(last)
+            for group in opt.param_groups:
+                group["lr"] *= 0.5
+            if bad > 5:
+                raise GroomfitError(
+                    f"stage {name}: the loss keeps turning NaN/inf; check the capture"
+                )
+        hist.append(round(float(loss.detach()), 6))
+        bar.update(1)
+        bar.set_postfix(loss=f"{float(loss.detach()):.4f}")
+        if (step + 1) % every == 0 or step + 1 == steps:
+            tensors = {
+                "param": param,
+                "step": torch.tensor([step + 1]),
+                "lr": torch.tensor([opt.param_groups[0]["lr"]], dtype=torch.float64),
+            }
+            ckpt.save_tensors(name, {**tensors, **_adam_tensors(opt, param)})
+            state["stage"], state["step"] = name, step + 1
+            ckpt.save_state(state)
+    bar.close()
+    return param.detach()
+
+
+def _straight_guides(prior, length: float = 0.12) -> torch.Tensor:
+    """``(T, 100, 3)`` straight strands along the scalp normals: the prior-free start."""
+    from prior.head import GUIDE_RES
+
+    scalp = prior.head.scalp(GUIDE_RES)
+    n = torch.from_numpy(scalp.normals[scalp.mask]).float().to(prior.roots.device)
+    t = torch.linspace(0, length, 100)
+    return prior.roots.float()[:, None] + t.to(n.device)[None, :, None] * n[:, None]
+
+
+def _drift(strands: torch.Tensor, anchor: torch.Tensor) -> torch.Tensor:
+    """Mean squared distance (cm²) between strand points and the stage's
+    starting strands ``(T, 100, 3)``: a trust region around the initialisation."""
+    return ((strands - anchor) * 100.0).square().sum(-1).mean()
+
+
+def _point_regulariser(pts: torch.Tensor) -> torch.Tensor:
+    """Bending (second differences) and stretching (unequal segments) of
+    ``pts (T, 100, 3)``, metres² per point."""
+    seg = pts[:, 1:] - pts[:, :-1]
+    bend = (seg[:, 1:] - seg[:, :-1]).square().sum(-1).mean()
+    lens = seg.norm(dim=-1)
+    stretch = (lens - lens.mean(1, keepdim=True)).square().mean()
+    return bend + stretch
+
+
+def _to_output(points: np.ndarray, alignment, frame: str) -> np.ndarray:
+    if frame == "head":
+        return np.asarray(points, dtype=np.float64)
+    return alignment.to_capture(points)
+
+
+def _curves(points: np.ndarray):
+    from prior.strands import Curves
+
+    n, length, _ = points.shape
+    return Curves(points.reshape(-1, 3), np.full(n, length))
+
+
+def reconstruct(
+    capture_dir: str | Path,
+    out_dir: str | Path,
+    config: FitConfig | None = None,
+    *,
+    resume: bool = False,
+    overwrite: bool = False,
+    progress: bool = True,
+    on_step: Callable[[str, int], None] | None = None,
+) -> FitResult:
+    """Reconstruct the groom of the capture in ``capture_dir`` into ``out_dir``.
+
+    Args:
+        capture_dir: a capture folder (:func:`recon.capture.load_capture`).
+        out_dir: where outputs and checkpoints go (created).
+        config: settings (default: the ``fast`` preset).
+        resume: continue the run whose checkpoints are in ``out_dir``; with
+            the same settings the result equals an uninterrupted run.
+        overwrite: start afresh even if ``out_dir`` holds a run.
+        progress: progress bars and stage lines on stderr.
+        on_step: called as ``on_step(stage, step)`` before every optimisation
+            step (tests use it to interrupt a run).
+
+    Returns:
+        a :class:`FitResult`.
+
+    Raises:
+        GroomfitError: bad capture, a run in ``out_dir`` without ``resume`` /
+        ``overwrite``, or a checkpoint made with other settings.
+    """
+    cfg = (config or preset_config()).validate()
+    # scatter/index backward passes are not bit-reproducible by default; a resumed
+    # run must equal an uninterrupted one
+    previous = torch.are_deterministic_algorithms_enabled()
+    torch.use_deterministic_algorithms(True, warn_only=torch.device(cfg.device).type != "cpu")
+    try:
+        return _reconstruct(capture_dir, out_dir, cfg, resume, overwrite, progress, on_step)
+    finally:
+        torch.use_deterministic_algorithms(previous)
+
+
+def _reconstruct(
+    capture_dir, out_dir, cfg: FitConfig, resume, overwrite, progress, on_step
+) -> FitResult:
+    from prior.formats import write_curves
+    from prior.model import GroomPrior
+    from recon.capture import load_capture
+
+    out = Path(out_dir)
+    ckpt = _Checkpoints(out)
+    if ckpt.exists() and not (resume or overwrite):
+        raise GroomfitError(
+            f"{out} holds a reconstruction; pass --resume to continue it or --overwrite to start again"
+        )
+    if resume and ckpt.exists():
+        state = ckpt.load_state()
+        if state["config"] != cfg.to_dict() or state["capture"] != str(Path(capture_dir).resolve()):
+            raise GroomfitError(
+                f"{out}: the checkpoint was made with other settings or another capture; "
+                "rerun with the same ones, or --overwrite"
+            )
+    else:
+        if ckpt.exists():
+            import shutil
+
+            shutil.rmtree(ckpt.dir)
+            for stale in ("orient", "head_transform.json", "groom.data"):
+                p = out / stale
+                if p.is_dir():
+                    shutil.rmtree(p)
+                elif p.exists():
+                    p.unlink()
+        state = {
+            "version": CHECKPOINT_VERSION,
+            "capture": str(Path(capture_dir).resolve()),
+            "config": cfg.to_dict(),
+            "done": [],
+            "history": {},
+            "seconds": {},
+            "stage": None,
+            "step": 0,
+        }
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt.save_state(state)
+    device = torch.device(cfg.device)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise GroomfitError("--device cuda asked for, but torch sees no CUDA device")
+    torch.manual_seed(cfg.seed)
+
+    def finish(stage: str, t0: float, **extra) -> None:
+        state["seconds"][stage] = round(
+            state["seconds"].get(stage, 0.0) + time.perf_counter() - t0, 3
+        )
+        if stage not in state["done"]:
+            state["done"].append(stage)
+        state.update(extra)
+        ckpt.save_state(state)
+        _log(progress, f"[{stage}] done in {state['seconds'][stage]:.1f} s")
+
+    # (0) load + orientation
+    t0 = time.perf_counter()
+    capture = load_capture(capture_dir)
+    views = _resized_views(capture, cfg.max_image_size)
+    orientations = _orientations(views, out, progress)
+    if "load" not in state["done"]:
+        finish("load", t0)
+
+    # (1) head alignment
+    t0 = time.perf_counter()
+    alignment = _alignment(capture, out, cfg.seed)
+    if "align" not in state["done"]:
+        finish("align", t0, alignment={"method": alignment.method, "cost": float(alignment.cost)})
+
+    prior = GroomPrior.load().to(device)
+    head = prior.head
+    vmaps = _view_maps(views, orientations, alignment, head, cfg, device)
+    scale = torch.as_tensor(alignment.per_axis_scale, dtype=torch.float32, device=device)
+    objective = Objective(vmaps, scale, head.sdf.to(device), cfg)
+    hv = prior.hairstyle_vae
+    for p in list(prior.strand_vae.parameters()) + list(hv.parameters()):
+        p.requires_grad_(False)
+
+    def decode_h(u: torch.Tensor):
+        return prior.decode(hv.code_mean + hv.code_std * u)
+
+    # (2) hairstyle code
+    u = None
+    if cfg.mode != "points":
+        t0 = time.perf_counter()
+        init = ckpt.load_tensors("hairstyle_init")
+        if init is None:
+            cands = [prior.sample(cfg.seed, cfg.candidates)] if cfg.candidates else []
+            cands.append(hv.code_mean[None])
+            if cfg.bank:
+                cands.append(hairstyle_bank(prior, progress=progress).to(device))
+            cands = torch.cat(cands)
+            scores = []
+            with torch.no_grad():
+                for i in range(0, len(cands), 16):
+                    g = prior.decode(cands[i : i + 16])
+                    for k in range(len(g.strands)):
+                        scores.append(float(objective(g.strands[k], g.present[k])[0]))
+            best = int(np.argmin(scores))
+            u0 = ((cands[best] - hv.code_mean) / hv.code_std)[None]
+            ckpt.save_tensors("hairstyle_init", {"u": u0})
+            state["hairstyle_candidates"] = {
+                "tried": len(scores),
+                "best": best,
+                "best_loss": round(scores[best], 5),
+            }
+            _log(
+                progress,
+                f"[hairstyle] best of {len(scores)} candidates: #{best}, loss {scores[best]:.4f}",
+            )
+        else:
+            u0 = init["u"].to(device)
+
+        with torch.no_grad():
+            anchor_h = decode_h(u0).strands[0]
+
+        def h_loss(u):
+            g = decode_h(u)
+            total, terms = objective(g.strands[0], g.present[0])
+            reg = cfg.code_weight * code_prior(u) + cfg.anchor_weight * _drift(
+                g.strands[0], anchor_h
+            )
+            return total + reg, terms
+
+        u = _optimise(
+            "hairstyle",
+            u0,
+            h_loss,
+            cfg.hairstyle_steps,
+            cfg.lr_hairstyle,
+            ckpt,
+            state,
+            progress,
+            on_step,
+        )
+        if "hairstyle" not in state["done"]:
+            finish("hairstyle", t0)
+
+    # (3) per-guide strand codes / prior-free points
+    t0 = time.perf_counter()
+    texels = prior.texels
+    valid = torch.zeros(24, 32, dtype=torch.bool, device=device)
+    if cfg.mode == "points":
+        present = torch.ones(len(texels), dtype=torch.bool, device=device)
+        start_pts = _straight_guides(prior).to(device)
+
+        def p_loss(p):
+            total, terms = objective(p, present)
+            return total + cfg.point_smoothness_weight * _point_regulariser(p), terms
+
+        guides = _optimise(
+            "points",
+            start_pts,
+            p_loss,
+            cfg.point_steps,
+            cfg.lr_points,
+            ckpt,
+            state,
+            progress,
+            on_step,
+        )
+        latents = None
+    else:
+        with torch.no_grad():
+            g = decode_h(u)
+        present = g.present[0].clone()
+        latents = g.latents[0]
+        if cfg.mode == "full":
+            valid[texels[:, 0], texels[:, 1]] = present
+
+            anchor_z = g.strands[0]
+
+            def z_loss(z):
+                strands = prior.decode_latents(z[None])[0]
+                total, terms = objective(strands, present)
+                total = total + cfg.anchor_weight * _drift(strands[present], anchor_z[present])
+                lmap = torch.zeros(1, z.shape[1], 24, 32, device=z.device, dtype=z.dtype)
+                lmap[0, :, texels[:, 0], texels[:, 1]] = z.T
+                reg = cfg.latent_weight * latent_prior(
+                    z[present]
+                ) + cfg.smoothness_weight * latent_smoothness(lmap, valid)
+                return total + reg, terms
+
+            latents = _optimise(
+                "strands",
+                latents,
+                z_loss,
+                cfg.strand_steps,
+                cfg.lr_strands,
+                ckpt,
+                state,
+                progress,
+                on_step,
+            )
+        with torch.no_grad():
+            guides = prior.decode_latents(latents[None])[0]
+    # baldness: guides mostly outside the masks go bald
+    pruned = 0
+    if cfg.prune_outside < 1.0:
+        with torch.no_grad():
+            frac = _outside_fraction(guides, objective)
+        drop = present & (frac > cfg.prune_outside)
+        if int(drop.sum()) < int(present.sum()):
+            pruned = int(drop.sum())
+            present = present & ~drop
+    with torch.no_grad():
+        final_total, final_terms = objective(guides, present)
+    if "strands" not in state["done"]:
+        finish(
+            "strands",
+            t0,
+            pruned_guides=pruned,
+            final_terms=final_terms,
+            final_loss=round(float(final_total), 5),
+        )
+
+    baldness = torch.ones(1, 1, 24, 32)
+    baldness[0, 0, texels[:, 0].cpu(), texels[:, 1].cpu()] = (~present).float().cpu()
+    lmap = torch.zeros(1, 64, 24, 32)
+    if latents is not None:
+        lmap[0, :, texels[:, 0].cpu(), texels[:, 1].cpu()] = latents.T.cpu()
+    guides_np = guides[present].cpu().numpy()
+
+    # (4) densify
+    t0 = time.perf_counter()
+    dense_path = out / "groom.data"
+    if "densify" in state["done"] and dense_path.is_file():
+        from prior.formats import read_curves
+
+        dense_out = read_curves(dense_path).points.reshape(-1, 100, 3)
+    else:
+        from prior.densify import upsample
+        from prior.refine import refine
+
+        dense = upsample(guides.cpu(), present.cpu(), method=cfg.upsample)
+        _log(
+            progress,
+            f"[densify] {int(present.sum())} guides -> {len(dense)} strands ({cfg.upsample})",
+        )
+        dense, report = refine(
+            dense,
+            cfg.refine,
+            progress=lambda s, sec, n: _log(progress, f"[densify] {s}: {n} strands, {sec:.1f} s"),
+        )
+        dense_out = _to_output(dense.points.numpy(), alignment, cfg.export_frame)
+        write_curves(dense_path, _curves(dense_out.astype(np.float32)))
+        finish("densify", t0, densify={k: v for k, v in report.items() if k not in ("config",)})
+
+    # (5) export + report
+    t0 = time.perf_counter()
+    from prior.formats import alembic
+    from prior.model import save_codes
+
+    paths = {"groom_data": dense_path}
+    groom = _curves(dense_out.astype(np.float32))
+    paths["groom_usd"] = out / "groom.usd"
+    write_curves(paths["groom_usd"], groom)
+    if alembic.available():
+        paths["groom_abc"] = out / "groom.abc"
+        write_curves(paths["groom_abc"], groom)
+    paths["guides_usd"] = out / "guides.usd"
+    write_curves(
+        paths["guides_usd"],
+        _curves(_to_output(guides_np, alignment, cfg.export_frame).astype(np.float32)),
+    )
+    codes = {"latent_map": lmap, "baldness": baldness}
+    if u is not None:
+        codes["h"] = (hv.code_mean + hv.code_std * u).detach().cpu()
+    paths["codes"] = out / "codes.safetensors"
+    save_codes(paths["codes"], codes, mode=cfg.mode, frame="template")
+    metrics = _metrics(state, cfg, len(dense_out), int(present.sum()), alignment)
+    if cfg.report:
+        metrics["views"] = _report(
+            out, views, orientations, dense_out, alignment, head, cfg, metrics, state
+        )
+        paths["report"] = out / "report.html"
+    finish("export", t0)
+    metrics["seconds"] = round(sum(state["seconds"].values()), 3)
+    metrics["stages"] = {
+        k: {"seconds": v, "loss": (state["history"].get(k) or [None])[-1]}
+        for k, v in state["seconds"].items()
+    }
+    paths["metrics"] = out / "metrics.json"
+    tmp = paths["metrics"].with_suffix(".tmp")
+    tmp.write_text(json.dumps(metrics, indent=1) + "\n")
+    os.replace(tmp, paths["metrics"])
+    return FitResult(out, paths, metrics, len(dense_out))
+
+
+@torch.no_grad()
+def _outside_fraction(guides: torch.Tensor, objective: Objective) -> torch.Tensor:
+    """``(T,)`` fraction of each guide's unoccluded samples (over all views)
+    that lie more than 3 px (of 512) outside the hair mask."""
+    pts = guides[:, objective.index] * objective.scale
+    n, k, _ = pts.shape
+    out = torch.zeros(n, device=pts.device)
+    seen = torch.zeros(n, device=pts.device)
+    for view in objective.views:
+        h, w = view.size
+        uv, z = project(pts.reshape(-1, 3), view.camera)
+        unocc, _ = visibility(uv, z, view.head_depth)
+        d = sample_maps(view.outside[None], uv)[:, 0] * (512.0 / max(h, w))
+        out += ((d > 3.0) & unocc).reshape(n, k).float().sum(1)
+        seen += unocc.reshape(n, k).float().sum(1)
+    return torch.where(seen > 0, out / seen.clamp_min(1), torch.zeros_like(out))
+
+
+def _metrics(state: dict, cfg: FitConfig, strands: int, guides: int, alignment) -> dict:
+    return {
+        "capture": state["capture"],
+        "mode": cfg.mode,
+        "preset": cfg.preset,
+        "seed": cfg.seed,
+        "strands": strands,
+        "guides": guides,
+        "pruned_guides": state.get("pruned_guides", 0),
+        "export_frame": cfg.export_frame,
+        "alignment": {"method": alignment.method, "scale": float(alignment.scale)},
+        "hairstyle_candidates": state.get("hairstyle_candidates"),
+        "final_terms": state.get("final_terms"),
+        "densify": state.get("densify"),
+        "history": state["history"],
+    }
+
+
+def _report(out, views, orientations, dense, alignment, head, cfg, metrics, state) -> list[dict]:
+    """Per-view metrics and ``report.html`` (on at most 20K strands)."""
+    import trimesh
+
+    from recon.report import view_metrics, write_report
+
+    rng = np.random.default_rng(cfg.seed)
+    sub = (
+        dense
+        if len(dense) <= 20000
+        else dense[np.sort(rng.choice(len(dense), 20000, replace=False))]
+    )
+    if cfg.export_frame == "head":
+        sub_capture = alignment.to_capture(sub)
+    else:
+        sub_capture = sub
+    mesh = trimesh.Trimesh(
+        alignment.to_capture(np.asarray(head.mesh.vertices)), head.mesh.faces, process=False
+    )
+    rows = view_metrics(sub_capture, views, orientations, head_mesh=mesh)
+    metrics = dict(metrics, views=rows)
+    write_report(
+        out, views=views, strands=sub_capture, orientations=orientations, metrics=metrics,
+        history=state["history"], head_mesh=mesh,
+    )  # fmt: skip
+    return rows

@@ -1,0 +1,230 @@
+"""recon.fit: the reconstruction end to end on a tiny rendered capture --
+outputs, loss decrease, checkpoint/resume equality, modes, bad input."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from prior import GroomfitError
+from prior.refine import RefineConfig
+from recon.fit import (
+    STAGES,
+    BilinearGuides,
+    _Checkpoints,
+    _optimise,
+    hairstyle_bank,
+    preset_config,
+    reconstruct,
+)
+
+
+def _tiny_config(**kw):
+    base = dict(
+        candidates=3, bank=False, hairstyle_steps=6, strand_steps=6, point_steps=6,
+        checkpoint_every=2, coverage_pixels=200, point_stride=9, interpolate=0, max_image_size=96, report=False,
+        refine=RefineConfig(noise=0.0, wisps=0, duplicates=1, penetration=False),
+    )  # fmt: skip
+    base.update(kw)
+    return preset_config("fast", **base)
+
+
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory):
+    from prior.synth import generate
+    from recon.render import RenderConfig, random_similarity, render_capture
+
+    groom = generate("bob", 3, roots=1500).strands
+    out = tmp_path_factory.mktemp("capture")
+    cfg = RenderConfig(views=6, size=96, supersample=1, seed=0)
+    render_capture(groom.to_curves(), out, cfg, frame=random_similarity(2))
+    return out
+
+
+@pytest.fixture(scope="module")
+def full_run(capture, tmp_path_factory):
+    out = tmp_path_factory.mktemp("fit") / "out"
+    return reconstruct(capture, out, _tiny_config(report=True, interpolate=2), progress=False)
+
+
+def test_reconstruct_writes_every_output(full_run):
+    from safetensors.torch import load_file
+
+    from prior.formats import read_curves
+
+    out = full_run.out_dir
+    for name in ("groom.usd", "guides.usd", "groom.data", "codes.safetensors", "metrics.json",
+                 "report.html", "head_transform.json"):  # fmt: skip
+        assert (out / name).is_file(), name
+    assert len(list((out / "orient").glob("*_orient.npy"))) == 6
+    groom = read_curves(out / "groom.data")
+    assert len(groom) == full_run.strands > 1000
+    assert np.isfinite(groom.points).all()
+    codes = load_file(str(out / "codes.safetensors"))
+    assert codes["h"].shape == (1, 512)
+    assert codes["latent_map"].shape == (1, 64, 24, 32)
+    assert codes["baldness"].shape == (1, 1, 24, 32)
+    m = json.loads((out / "metrics.json").read_text())
+    assert set(m["stages"]) == set(STAGES)
+    assert len(m["views"]) == 6
+    assert all(0.0 <= v["mask_iou"] <= 1.0 for v in m["views"])
+    assert m["strands"] == full_run.strands
+
+
+def test_fit_lowers_the_loss_and_lands_in_the_masks(full_run):
+    h = full_run.metrics["history"]
+    assert h["hairstyle"][-1] < h["hairstyle"][0]
+    assert h["strands"][-1] < h["strands"][0]
+    assert np.mean([v["mask_iou"] for v in full_run.metrics["views"]]) > 0.4
+
+
+def test_groom_is_in_the_capture_frame(full_run, capture):
+    from prior.formats import read_curves
+
+    gt = read_curves(next((capture / "gt").glob("groom.*"))).points
+    pred = read_curves(full_run.paths["groom_data"]).points
+    # same place and size as the truth (the capture frame is a random similarity)
+    assert np.linalg.norm(pred.mean(0) - gt.mean(0)) < 0.3 * np.ptp(gt, axis=0).max()
+    assert 0.5 < np.ptp(pred, axis=0).max() / np.ptp(gt, axis=0).max() < 2.0
+
+
+def test_resume_after_an_interrupt_equals_an_uninterrupted_run(capture, tmp_path):
+    cfg = _tiny_config()
+    a = reconstruct(capture, tmp_path / "a", cfg, progress=False)
+
+    def stop(stage, step):
+        if stage == "strands" and step == 5:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        reconstruct(capture, tmp_path / "b", cfg, progress=False, on_step=stop)
+    state = json.loads((tmp_path / "b" / "checkpoints" / "state.json").read_text())
+    assert state["stage"] == "strands" and state["step"] == 4
+    assert "hairstyle" in state["done"] and "strands" not in state["done"]
+    with pytest.raises(GroomfitError, match="--resume"):
+        reconstruct(capture, tmp_path / "b", cfg, progress=False)
+    with pytest.raises(GroomfitError, match="other settings"):
+        reconstruct(capture, tmp_path / "b", replace(cfg, seed=1), resume=True, progress=False)
+    b = reconstruct(capture, tmp_path / "b", cfg, resume=True, progress=False)
+    assert (tmp_path / "a" / "groom.data").read_bytes() == (
+        tmp_path / "b" / "groom.data"
+    ).read_bytes()
+    assert a.metrics["history"] == b.metrics["history"]
+
+
+def test_prior_free_and_hairstyle_only_modes(capture, tmp_path):
+    from safetensors.torch import load_file
+
+    pts = reconstruct(capture, tmp_path / "p", _tiny_config(mode="points"), progress=False)
+    assert "points" in pts.metrics["history"] and "hairstyle" not in pts.metrics["history"]
+    assert "h" not in load_file(str(pts.paths["codes"]))
+    hs = reconstruct(capture, tmp_path / "h", _tiny_config(mode="hairstyle"), progress=False)
+    assert "strands" not in hs.metrics["history"]
+    assert hs.strands > 1000 and pts.strands > 1000
+
+
+def test_bilinear_guides_match_densify_upsample():
+    from prior.densify import upsample
+    from prior.model import GroomPrior
+
+    prior = GroomPrior.load()
+    with torch.no_grad():
+        g = prior.decode(prior.sample(1))
+    present = g.present[0].clone()
+    present[::7] = False
+    interp = BilinearGuides(present, (48, 64))
+    ours = interp(g.strands[0])
+    ref = upsample(g.strands[0], present, resolution=(48, 64)).points
+    assert ours.shape == ref.shape
+    assert torch.allclose(ours, ref, atol=1e-5)
+    x = g.strands[0].clone().requires_grad_(True)
+    interp(x, torch.arange(0, 100, 9))[:5].sum().backward()
+    used = torch.unique(interp.index[:5])
+    assert x.grad[used].abs().sum() > 0  # gradients reach the guides it blends
+    others = torch.ones(len(x), dtype=torch.bool)
+    others[used] = False
+    assert x.grad[others].abs().sum() == 0
+
+
+def test_optimise_survives_a_nan_step_and_gives_up_on_persistent_nans(tmp_path):
+    ckpt = _Checkpoints(tmp_path)
+    calls = {"n": 0}
+
+    def sometimes_nan(p):
+        calls["n"] += 1
+        loss = (p - 3.0).square().sum()
+        return (loss * float("nan") if calls["n"] == 2 else loss), {}
+
+    state = {"config": {"checkpoint_every": 5}, "history": {}}
+    p = _optimise("x", torch.zeros(2), sometimes_nan, 60, 0.2, ckpt, state, False, None)
+    assert torch.isfinite(p).all() and float((p - 3).abs().max()) < 0.5
+    state = {"config": {"checkpoint_every": 5}, "history": {}}
+    with pytest.raises(GroomfitError, match="NaN"):
+        _optimise("y", torch.zeros(2), lambda p: (p.sum() * float("nan"), {}), 20, 0.1, ckpt,
+                  state, False, None)  # fmt: skip
+
+
+def test_hairstyle_bank_is_cached(capture):
+    from prior.model import GroomPrior
+    from prior.synth import RECIPES
+
+    prior = GroomPrior.load()
+    bank = hairstyle_bank(prior, seeds_per_category=1)
+    assert bank.shape == (len(RECIPES), 512) and torch.isfinite(bank).all()
+    assert torch.equal(hairstyle_bank(prior, seeds_per_category=1), bank)
+
+
+def test_bad_inputs(tmp_path, capture):
+    with pytest.raises(GroomfitError):
+        reconstruct(tmp_path / "missing", tmp_path / "out", _tiny_config(), progress=False)
+    with pytest.raises(GroomfitError, match="mode"):
+        preset_config("fast", mode="magic")
+    with pytest.raises(GroomfitError, match="preset"):
+        preset_config("slow")
+    with pytest.raises(GroomfitError, match="cuda"):
+        if torch.cuda.is_available():
+            raise GroomfitError("cuda present: nothing to test")
+        reconstruct(capture, tmp_path / "c", _tiny_config(device="cuda"), progress=False)
+
+
+def _cli(*argv):
+    from apps.cli import main
+
+    return main([str(a) for a in argv])
+
+
+def test_cli_reconstruct_end_to_end_and_bad_input(capture, tmp_path, capsys):
+    out = tmp_path / "cli"
+    flags = ["--hairstyle-steps", 2, "--strand-steps", 2, "--candidates", 2, "--duplicates", 1,
+             "--wisps", 0, "--max-image-size", 96, "--no-report"]  # fmt: skip
+    assert _cli("reconstruct", capture, "-o", out, "--json", *flags) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["strands"] > 1000 and set(summary["stage_seconds"]) == set(STAGES)
+    assert (out / "groom.usd").is_file()
+    # a second run into the same folder needs --resume or --overwrite
+    assert _cli("reconstruct", capture, "-o", out, "--json", *flags) == 2
+    assert "--resume" in capsys.readouterr().err
+    assert _cli("reconstruct", capture, "-o", out, "--json", "--resume", *flags) == 0
+    capsys.readouterr()
+    assert _cli("reconstruct", tmp_path / "nope", "-o", out) == 2
+    assert _cli("reconstruct", capture, "-o", out, "--resume", "--overwrite") == 2
+    assert "exclude" in capsys.readouterr().err
+
+
+def test_fitted_codes_feed_densify_and_sample(full_run, tmp_path, capsys):
+    from prior.formats import read_curves
+
+    codes = full_run.paths["codes"]
+    assert _cli("sample", "--codes", codes, "-o", tmp_path / "guides.usda") == 0
+    guides = read_curves(tmp_path / "guides.usda")
+    assert len(guides) == full_run.metrics["guides"]
+    assert _cli("densify", codes, "-o", tmp_path / "dense.data", "--duplicates", 1, "--wisps", 0,
+                "--no-penetration", "--json") == 0  # fmt: skip
+    assert len(read_curves(tmp_path / "dense.data")) > 1000
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(b"not a safetensors file")
+    assert _cli("densify", bad, "-o", tmp_path / "x.data") == 2
