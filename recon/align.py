@@ -795,7 +795,7 @@ def _check_landmarks(landmarks: Mapping) -> tuple[list[str], np.ndarray]:
     return names, np.array(pts).reshape(-1, 3)
 
 
-def align_head(
+def _align_once(
     points: np.ndarray | None = None,
     masks: Sequence[np.ndarray] | None = None,
     cameras: Sequence[Camera] | None = None,
@@ -963,3 +963,40 @@ def align_head(
     matrix[:3, 3] = base.t
     cues = "+".join(k for k in ("points", "silhouettes", "landmarks") if k in terms)
     return HeadAlignment(matrix, float(base.s), D, float(cost), f"{cues}/{init}")
+
+
+_RESTARTS = 4  # searches from differently subsampled cues; the lowest cost wins
+
+
+def align_head(
+    points: np.ndarray | None = None,
+    masks: Sequence[np.ndarray] | None = None,
+    cameras: Sequence[Camera] | None = None,
+    landmarks: Mapping[str, Sequence[float]] | None = None,
+    *,
+    hair_masks: Sequence[np.ndarray] | None = None,
+    up: Sequence[float] | None = None,
+    per_axis_scale: bool = False,
+    seed: int = 0,
+    head: TemplateHead | None = None,
+) -> HeadAlignment:
+    """Solve the template -> capture transform from whatever the capture offers.
+
+    The arguments are those of :func:`_align_once`, which this runs from
+    ``_RESTARTS`` seeds (``seed``, ``seed + 1``, ...) when there are no
+    landmarks, keeping the lowest-cost result: a single search lands in the
+    face-backwards minimum for about a third of the seeds on the benchmark
+    scenes (150 mm off, at a clearly higher cost: 0.77-0.82 against
+    0.53-0.59), and the restarts remove it.
+    """
+    kwargs = dict(
+        points=points, masks=masks, cameras=cameras, landmarks=landmarks, hair_masks=hair_masks,
+        up=up, per_axis_scale=per_axis_scale, head=head,
+    )  # fmt: skip
+    restarts = 1 if landmarks is not None and len(landmarks) >= 3 else _RESTARTS
+    best = None
+    for k in range(restarts):
+        a = _align_once(seed=seed + k, **kwargs)
+        if best is None or a.cost < best.cost:
+            best = a
+    return best

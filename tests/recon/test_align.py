@@ -374,3 +374,18 @@ def test_bad_override_file(tmp_path, content, message):
     with pytest.raises(GroomfitError, match=re.escape(message)) as info:
         load_head_transform(path)
     assert "\n" not in str(info.value)
+
+
+def test_align_head_keeps_the_lowest_cost_of_its_restarts(monkeypatch):
+    import recon.align as al
+
+    costs = iter([0.8, 0.55, 0.9, 0.6])
+    seeds = []
+
+    def fake(seed, **kw):
+        seeds.append(seed)
+        return al.HeadAlignment(np.eye(4), 1.0, np.ones(3), next(costs), "points/search")
+
+    monkeypatch.setattr(al, "_align_once", fake)
+    best = al.align_head(points=np.zeros((30, 3)), seed=5)
+    assert best.cost == 0.55 and seeds == [5, 6, 7, 8]
