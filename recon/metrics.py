@@ -297,7 +297,10 @@ def _ball(q, tq, open_, tree, tref, radius, cmin) -> np.ndarray:
     ref = tree.data
     r2 = radius * radius
     ok = np.zeros_like(open_)
-    step = 1 << 14
+    # Small batches: near the roots of a dense groom a 4 mm ball holds ~10^4
+    # points, and query_ball_point returns them as Python lists (16K queries
+    # at once peaked at 20 GB on a badly fitted groom).
+    step = 1 << 10
     for b in range(0, len(q), step):
         qb, tb, ob = q[b : b + step], tq[b : b + step], open_[b : b + step]
         rad = np.where(ob, radius[None, :] * (1.0 + _MARGIN), 0.0).max(axis=1)
