@@ -38,6 +38,9 @@ def add_parser(sub) -> None:
         "-o", "--output", type=Path,
         help="markdown table to write (default benchmarks/RESULTS.md of the checkout)",
     )  # fmt: skip
+    p.add_argument("--reuse", action="store_true",
+                   help="score finished runs found in the run folders instead of rerunning them "
+                   "(continue an interrupted bench)")  # fmt: skip
     p.add_argument("--list", action="store_true", help="list scenes and methods and exit")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     p.set_defaults(run=run)
@@ -60,7 +63,7 @@ def run(args) -> int:
     cfg = RenderConfig(views=args.views, size=args.size)
     results = run_bench(
         scene_dir, args.methods, args.scenes, cfg, max_points=args.max_points,
-        progress=not args.json,
+        progress=not args.json, reuse=args.reuse,
     )  # fmt: skip
     header = (
         "# Reconstruction benchmark\n\n"

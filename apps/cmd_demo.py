@@ -7,6 +7,8 @@ import json
 import time
 from pathlib import Path
 
+import numpy as np
+
 from prior import GroomfitError
 
 DEMO_CAPTURE = Path(__file__).resolve().parents[1] / "examples" / "demo_capture"
@@ -30,12 +32,34 @@ def add_parser(sub) -> None:
     p.set_defaults(run=run)
 
 
+def _score(capture: Path, groom: Path, frame: str) -> dict:
+    """``{"scores": ...}`` of the groom against the capture's ground truth, both
+    resampled to 100 points per strand (as ``groomfit eval recon``) and taken to
+    the template head frame with the true head transform, so the thresholds are
+    in millimetres (the capture's own frame is scaled); ``{}`` without a truth."""
+    from prior.formats import read_curves
+    from prior.strands import resample_polylines
+    from recon.align import load_head_alignment
+    from recon.metrics import scores
+
+    gt_files = sorted((capture / "gt").glob("groom.*"))
+    truth = capture / "gt" / "head_transform.json"
+    if not gt_files or not truth.is_file():
+        return {}
+    alignment = load_head_alignment(truth)
+    grooms = []
+    for path, in_frame in ((groom, frame), (gt_files[0], "capture")):
+        c = read_curves(path)
+        pts = resample_polylines(c.points, c.counts, 100)[0]
+        pts = np.asarray(pts, dtype=np.float64)
+        grooms.append(alignment.to_template(pts) if in_frame == "capture" else pts)
+    return {"scores": {k: round(v, 4) for k, v in scores(*grooms).items()}}
+
+
 def run(args) -> int:
     from apps.cli import print_json
     from apps.cmd_reconstruct import config_from_args, print_summary, summary
-    from prior.formats import read_curves
     from recon.fit import reconstruct
-    from recon.metrics import scores
 
     if not (args.capture / "images").is_dir():
         raise GroomfitError(
@@ -56,10 +80,7 @@ def run(args) -> int:
         progress=not (args.quiet or args.json),
     )  # fmt: skip
     s = summary(result, time.perf_counter() - start)
-    gt = sorted((args.capture / "gt").glob("groom.*"))
-    if gt and cfg.export_frame == "capture":  # the truth is in the capture frame
-        score = scores(read_curves(result.paths["groom_data"]), read_curves(gt[0]))
-        s["scores"] = {k: round(v, 4) for k, v in score.items()}
+    s.update(_score(args.capture, result.paths["groom_data"], cfg.export_frame))
     (args.output / "demo.json").write_text(json.dumps(s, indent=1) + "\n")
     if args.json:
         print_json(s)
@@ -67,7 +88,7 @@ def run(args) -> int:
     print_summary(s)
     if "scores" in s:
         sc = s["scores"]
-        print(f"  against the ground truth: F1 {sc['f1_3mm_30deg']:.3f} at (3 mm, 30 deg), "
+        print(f"  against the ground truth (head frame): F1 {sc['f1_3mm_30deg']:.3f} at (3 mm, 30 deg), "
               f"Chamfer {sc['chamfer_mm']:.2f} mm")  # fmt: skip
     if "report" in result.paths:
         print(f"open {result.paths['report']} in a browser to see the fit in every view")

@@ -370,10 +370,15 @@ def run_bench(
     scene_specs: tuple[BenchScene, ...] = SCENES,
     max_points: int | None = None,
     progress: bool = True,
+    reuse: bool = False,
 ) -> dict:
     """Render (or reuse) the scenes, run every method, score.
 
-    ``scene_specs`` replaces the scene set (tests, custom studies).
+    ``scene_specs`` replaces the scene set (tests, custom studies). With
+    ``reuse``, a (scene, method) whose run folder already holds a finished
+    prediction (``pred.ply`` + ``result.json``, e.g. from an interrupted
+    bench) is scored again instead of rerun; its seconds and peak RSS are
+    those of that run.
 
     Returns ``{"methods": {NAME: {METRIC: mean}}, "scenes": {SCENE: {NAME:
     {METRIC: value}}}}`` with the metric keys of :func:`recon.metrics.scores`
@@ -406,7 +411,14 @@ def run_bench(
         gt = read_curves(next((capture / "gt").glob("groom.*")))
         out["scenes"][scene.name] = {}
         for m in methods:
-            pred, usage = run_method(m, capture, Path(scene_root) / "runs" / scene.name / m)
+            work = Path(scene_root) / "runs" / scene.name / m
+            if reuse and (work / "result.json").is_file() and (work / "pred.ply").is_file():
+                pred, usage = (
+                    read_curves(work / "pred.ply"),
+                    json.loads((work / "result.json").read_text()),
+                )
+            else:
+                pred, usage = run_method(m, capture, work)
             metrics = scores(pred, gt, max_points=max_points)
             metrics.update({k: round(float(v), 3) for k, v in usage.items()})
             out["scenes"][scene.name][m] = metrics

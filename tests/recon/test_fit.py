@@ -228,3 +228,18 @@ def test_fitted_codes_feed_densify_and_sample(full_run, tmp_path, capsys):
     bad = tmp_path / "bad.safetensors"
     bad.write_bytes(b"not a safetensors file")
     assert _cli("densify", bad, "-o", tmp_path / "x.data") == 2
+
+
+def test_cli_demo_reconstructs_and_scores_in_the_head_frame(capture, tmp_path, capsys):
+    out = tmp_path / "demo"
+    flags = ["--hairstyle-steps", 2, "--strand-steps", 2, "--candidates", 2, "--duplicates", 1,
+             "--wisps", 0, "--max-image-size", 96, "--no-report"]  # fmt: skip
+    assert _cli("demo", "--capture", capture, "-o", out, "--json", *flags) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert 0.0 <= s["scores"]["f1_3mm_30deg"] <= 1.0 and s["scores"]["chamfer_mm"] > 0
+    assert json.loads((out / "demo.json").read_text())["scores"] == s["scores"]
+    # running the demo again simply redoes it
+    assert _cli("demo", "--capture", capture, "-o", out, "--json", *flags) == 0
+    capsys.readouterr()
+    assert _cli("demo", "--capture", tmp_path / "none", "-o", out) == 2
+    assert "demo capture is missing" in capsys.readouterr().err
