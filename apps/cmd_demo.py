@@ -32,6 +32,16 @@ def add_parser(sub) -> None:
     p.set_defaults(run=run)
 
 
+def _finished_demo(out: Path) -> bool:
+    """A folder holding a finished `groomfit demo` (redone without asking);
+    an interrupted one needs --resume or --overwrite like any run."""
+    try:
+        state = json.loads((out / "checkpoints" / "state.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return (out / "demo.json").is_file() and "export" in state.get("done", [])
+
+
 def _score(capture: Path, groom: Path, frame: str) -> dict:
     """``{"scores": ...}`` of the groom against the capture's ground truth, both
     resampled to 100 points per strand (as ``groomfit eval recon``) and taken to
@@ -50,9 +60,10 @@ def _score(capture: Path, groom: Path, frame: str) -> dict:
     grooms = []
     for path, in_frame in ((groom, frame), (gt_files[0], "capture")):
         c = read_curves(path)
-        pts = resample_polylines(c.points, c.counts, 100)[0]
-        pts = np.asarray(pts, dtype=np.float64)
-        grooms.append(alignment.to_template(pts) if in_frame == "capture" else pts)
+        pts = np.asarray(resample_polylines(c.points, c.counts, 100)[0], dtype=np.float64)
+        if in_frame == "head":  # the estimated head frame: back to the capture first
+            pts = load_head_alignment(Path(groom).parent / "head_transform.json").to_capture(pts)
+        grooms.append(alignment.to_template(pts))
     return {"scores": {k: round(v, 4) for k, v in scores(*grooms).items()}}
 
 
@@ -70,11 +81,7 @@ def run(args) -> int:
         raise GroomfitError("--resume and --overwrite exclude each other")
     cfg = config_from_args(args)
     start = time.perf_counter()
-    overwrite = args.overwrite or (
-        not args.resume
-        and (args.output / "checkpoints" / "state.json").is_file()
-        and (args.output / "demo.json").is_file()
-    )  # a demo folder from an earlier `groomfit demo` is simply redone
+    overwrite = args.overwrite or (not args.resume and _finished_demo(args.output))
     result = reconstruct(
         args.capture, args.output, cfg, resume=args.resume, overwrite=overwrite,
         progress=not (args.quiet or args.json),

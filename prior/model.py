@@ -140,7 +140,10 @@ class GroomPrior:
         else the hairstyle code ``h`` decoded."""
         if "latent_map" in codes and bool(codes["latent_map"].abs().sum() > 0):
             m = codes["latent_map"].to(self.roots.device).float()
-            bald = codes["baldness"].to(self.roots.device).float()[:, 0]
+            if "baldness" in codes:
+                bald = codes["baldness"].to(self.roots.device).float()[:, 0]
+            else:  # no baldness map: hair on every scalp texel
+                bald = torch.zeros(m.shape[0], *MAP_SIZE, device=m.device)
             lat = m[:, :, self.texels[:, 0], self.texels[:, 1]].transpose(1, 2)
             strands = self.decode_latents(lat)
             present = bald[:, self.texels[:, 0], self.texels[:, 1]] <= 0.5

@@ -137,6 +137,25 @@ class FitConfig:
             raise GroomfitError("max image size must be at least 32 pixels")
         if not 1 <= self.point_stride <= 33 or self.checkpoint_every < 1:
             raise GroomfitError("point stride must be 1..33 and checkpoint-every >= 1")
+        if self.seed < 0:
+            raise GroomfitError(f"seed must be >= 0, not {self.seed}")
+        try:
+            device = torch.device(self.device)
+        except (RuntimeError, TypeError):
+            raise GroomfitError(
+                f"unknown device {self.device!r} (cpu, cuda, cuda:0, ...)"
+            ) from None
+        if device.type == "cuda":
+            if not torch.cuda.is_available():
+                raise GroomfitError(
+                    f"device {self.device!r} asked for, but torch sees no CUDA device"
+                )
+            if device.index is not None and device.index >= torch.cuda.device_count():
+                raise GroomfitError(
+                    f"device {self.device!r}: torch sees {torch.cuda.device_count()} CUDA device(s)"
+                )
+        elif device.type != "cpu":
+            raise GroomfitError(f"device {self.device!r}: only cpu and cuda are supported")
         self.refine.validate()
         return self
 
@@ -144,14 +163,6 @@ class FitConfig:
         d = asdict(self)
         d["refine"] = {k: (list(v) if isinstance(v, tuple) else v) for k, v in d["refine"].items()}
         return d
-
-    @classmethod
-    def from_dict(cls, d: dict) -> FitConfig:
-        d = dict(d)
-        r = dict(d.pop("refine", {}))
-        if "resolution" in r:
-            r["resolution"] = tuple(r["resolution"])
-        return cls(**d, refine=RefineConfig(**r))
 
 
 PRESETS: dict[str, dict] = {
@@ -171,6 +182,8 @@ def preset_config(preset: str = "fast", **overrides) -> FitConfig:
     """A :class:`FitConfig` of ``preset`` with ``overrides`` applied."""
     if preset not in PRESETS:
         raise GroomfitError(f"preset must be one of {', '.join(PRESETS)}, not {preset!r}")
+    if "seed" in overrides and "refine" not in overrides:
+        overrides["refine"] = RefineConfig(seed=overrides["seed"])  # as `--seed` does
     return replace(FitConfig(preset=preset, **PRESETS[preset]), **overrides).validate()
 
 
@@ -352,7 +365,8 @@ def hairstyle_bank(prior, seeds_per_category: int = 2, progress: bool = False) -
         strands[idx] = g.strands.points
         present[idx] = True
         with torch.no_grad():
-            codes.append(prior.encode(strands[None].to(prior.roots.device), present[None]).cpu())
+            dev = prior.roots.device
+            codes.append(prior.encode(strands[None].to(dev), present[None].to(dev)).cpu())
     bank = torch.cat(codes).float()
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(f".tmp{os.getpid()}.npy")
@@ -362,6 +376,24 @@ def hairstyle_bank(prior, seeds_per_category: int = 2, progress: bool = False) -
 
 
 # ----------------------------------------------------------------------------- checkpoints
+
+
+OUTPUTS = (
+    "checkpoints", "orient", "report", "head_transform.json", "groom.data", "groom.usd",
+    "groom.abc", "guides.usd", "codes.safetensors", "metrics.json", "report.html", "demo.json",
+)  # fmt: skip
+"""What a run writes in its output folder (a fresh start removes these, nothing else)."""
+
+
+def _remove_outputs(out: Path) -> None:
+    import shutil
+
+    for name in OUTPUTS:
+        p = out / name
+        if p.is_dir():
+            shutil.rmtree(p)
+        elif p.exists():
+            p.unlink()
 
 
 class _Checkpoints:
@@ -457,8 +489,8 @@ def _resized_views(capture, max_size: int):
     return views
 
 
-def _orientations(views, out: Path, progress: bool):
-    """Orientation maps of every view, from ``out/orient`` when already there."""
+def _orientations(views, out: Path, progress: bool, reuse: bool):
+    """Orientation maps of every view (from ``out/orient`` with ``reuse``)."""
     from recon.orientation import load_orientation, orientation_maps, save_orientation
 
     folder = out / "orient"
@@ -467,13 +499,14 @@ def _orientations(views, out: Path, progress: bool):
     from tqdm import tqdm
 
     for v in tqdm(views, desc="orientation", unit="view", disable=not progress):
-        try:
-            theta, conf = load_orientation(folder, v.stem)
-            if theta.shape == v.mask.shape:
-                result.append((theta, conf))
-                continue
-        except (GroomfitError, OSError, ValueError):
-            pass
+        if reuse:
+            try:
+                theta, conf = load_orientation(folder, v.stem)
+                if theta.shape == v.mask.shape:
+                    result.append((theta, conf))
+                    continue
+            except (GroomfitError, OSError, ValueError):
+                pass
         theta, conf = orientation_maps(v.image[None], v.mask[None])
         theta, conf = np.asarray(theta[0]), np.asarray(conf[0])
         save_orientation(folder, v.stem, theta, conf)
@@ -481,11 +514,11 @@ def _orientations(views, out: Path, progress: bool):
     return result
 
 
-def _alignment(capture, out: Path, seed: int):
+def _alignment(capture, out: Path, seed: int, reuse: bool):
     from recon.align import align_head, load_head_alignment, save_head_transform
 
     saved = out / "head_transform.json"
-    if saved.is_file():
+    if reuse and saved.is_file():
         return load_head_alignment(saved)
     if (capture.root / "head_transform.json").is_file():
         alignment = load_head_alignment(capture.root / "head_transform.json")
@@ -692,11 +725,17 @@ def _reconstruct(
     from recon.capture import load_capture
 
     out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise GroomfitError(f"{out}: exists and is not a folder")
+    if out.resolve() == Path(capture_dir).resolve():
+        raise GroomfitError("the output folder must not be the capture folder")
     ckpt = _Checkpoints(out)
     if ckpt.exists() and not (resume or overwrite):
         raise GroomfitError(
             f"{out} holds a reconstruction; pass --resume to continue it or --overwrite to start again"
         )
+    capture = load_capture(capture_dir)  # bad input stops here, before out/ is touched
+    device = torch.device(cfg.device)
     if resume and ckpt.exists():
         state = ckpt.load_state()
         if state["config"] != cfg.to_dict() or state["capture"] != str(Path(capture_dir).resolve()):
@@ -705,16 +744,7 @@ def _reconstruct(
                 "rerun with the same ones, or --overwrite"
             )
     else:
-        if ckpt.exists():
-            import shutil
-
-            shutil.rmtree(ckpt.dir)
-            for stale in ("orient", "head_transform.json", "groom.data"):
-                p = out / stale
-                if p.is_dir():
-                    shutil.rmtree(p)
-                elif p.exists():
-                    p.unlink()
+        _remove_outputs(out)
         state = {
             "version": CHECKPOINT_VERSION,
             "capture": str(Path(capture_dir).resolve()),
@@ -727,15 +757,13 @@ def _reconstruct(
         }
     out.mkdir(parents=True, exist_ok=True)
     ckpt.save_state(state)
-    device = torch.device(cfg.device)
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise GroomfitError("--device cuda asked for, but torch sees no CUDA device")
     torch.manual_seed(cfg.seed)
 
     def finish(stage: str, t0: float, **extra) -> None:
-        state["seconds"][stage] = round(
-            state["seconds"].get(stage, 0.0) + time.perf_counter() - t0, 3
-        )
+        if stage not in state["done"]:  # a resumed, finished stage keeps its time
+            state["seconds"][stage] = round(
+                state["seconds"].get(stage, 0.0) + time.perf_counter() - t0, 3
+            )
         if stage not in state["done"]:
             state["done"].append(stage)
         state.update(extra)
@@ -744,15 +772,14 @@ def _reconstruct(
 
     # (0) load + orientation
     t0 = time.perf_counter()
-    capture = load_capture(capture_dir)
     views = _resized_views(capture, cfg.max_image_size)
-    orientations = _orientations(views, out, progress)
+    orientations = _orientations(views, out, progress, reuse="load" in state["done"])
     if "load" not in state["done"]:
         finish("load", t0)
 
     # (1) head alignment
     t0 = time.perf_counter()
-    alignment = _alignment(capture, out, cfg.seed)
+    alignment = _alignment(capture, out, cfg.seed, reuse="align" in state["done"])
     if "align" not in state["done"]:
         finish("align", t0, alignment={"method": alignment.method, "cost": float(alignment.cost)})
 
@@ -784,6 +811,9 @@ def _reconstruct(
                 for i in range(0, len(cands), 16):
                     g = prior.decode(cands[i : i + 16])
                     for k in range(len(g.strands)):
+                        if not bool(g.present[k].any()):  # an all-bald candidate
+                            scores.append(float("inf"))
+                            continue
                         scores.append(float(objective(g.strands[k], g.present[k])[0]))
             best = int(np.argmin(scores))
             u0 = ((cands[best] - hv.code_mean) / hv.code_std)[None]
@@ -793,6 +823,7 @@ def _reconstruct(
                 "best": best,
                 "best_loss": round(scores[best], 5),
             }
+            ckpt.save_state(state)
             _log(
                 progress,
                 f"[hairstyle] best of {len(scores)} candidates: #{best}, loss {scores[best]:.4f}",
@@ -952,7 +983,9 @@ def _reconstruct(
         paths["guides_usd"],
         _curves(_to_output(guides_np, alignment, cfg.export_frame).astype(np.float32)),
     )
-    codes = {"latent_map": lmap, "baldness": baldness}
+    codes = {"baldness": baldness}
+    if latents is not None:
+        codes["latent_map"] = lmap
     if u is not None:
         codes["h"] = (hv.code_mean + hv.code_std * u).detach().cpu()
     paths["codes"] = out / "codes.safetensors"
@@ -1004,7 +1037,7 @@ def _metrics(state: dict, cfg: FitConfig, strands: int, guides: int, alignment) 
         "guides": guides,
         "pruned_guides": state.get("pruned_guides", 0),
         "export_frame": cfg.export_frame,
-        "alignment": {"method": alignment.method, "scale": float(alignment.scale)},
+        "alignment": {**state.get("alignment", {}), "scale": float(alignment.scale)},
         "hairstyle_candidates": state.get("hairstyle_candidates"),
         "final_terms": state.get("final_terms"),
         "densify": state.get("densify"),

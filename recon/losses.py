@@ -126,7 +126,7 @@ def penetration_loss(sdf: torch.Tensor, margin: float = 0.002) -> torch.Tensor:
 
 
 def code_prior(u: torch.Tensor) -> torch.Tensor:
-    """``‖u‖²`` per code, averaged: ``u (B, D)`` is the hairstyle code in
+    """``‖u‖² / D`` averaged over codes: ``u (B, D)`` is the hairstyle code in
     standard units (``(h - mean) / std``), so a typical sample scores ~1."""
     return u.square().mean()
 

@@ -175,6 +175,9 @@ def test_hairstyle_bank_is_cached(capture):
     prior = GroomPrior.load()
     bank = hairstyle_bank(prior, seeds_per_category=1)
     assert bank.shape == (len(RECIPES), 512) and torch.isfinite(bank).all()
+    from prior.head import cache_dir
+
+    assert list(cache_dir().glob("hairstyle_bank_1_*.npy"))
     assert torch.equal(hairstyle_bank(prior, seeds_per_category=1), bank)
 
 
@@ -185,10 +188,32 @@ def test_bad_inputs(tmp_path, capture):
         preset_config("fast", mode="magic")
     with pytest.raises(GroomfitError, match="preset"):
         preset_config("slow")
-    with pytest.raises(GroomfitError, match="cuda"):
-        if torch.cuda.is_available():
-            raise GroomfitError("cuda present: nothing to test")
-        reconstruct(capture, tmp_path / "c", _tiny_config(device="cuda"), progress=False)
+    with pytest.raises(GroomfitError, match="unknown device"):
+        _tiny_config(device="foo")
+    with pytest.raises(GroomfitError, match="seed"):
+        _tiny_config(seed=-1)
+    if not torch.cuda.is_available():
+        with pytest.raises(GroomfitError, match="CUDA"):
+            _tiny_config(device="cuda")
+    afile = tmp_path / "file"
+    afile.write_text("x")
+    with pytest.raises(GroomfitError, match="not a folder"):
+        reconstruct(capture, afile, _tiny_config(), progress=False)
+    with pytest.raises(GroomfitError, match="capture folder"):
+        reconstruct(capture, capture, _tiny_config(), progress=False)
+
+
+def test_a_fresh_start_clears_old_outputs_and_bad_input_leaves_them(capture, tmp_path):
+    out = tmp_path / "run"
+    reconstruct(capture, out, _tiny_config(report=True), progress=False)
+    assert (out / "report.html").is_file()
+    with pytest.raises(GroomfitError):  # a bad capture changes nothing in out/
+        reconstruct(tmp_path / "missing", out, _tiny_config(), overwrite=True, progress=False)
+    assert (out / "report.html").is_file() and (out / "checkpoints" / "state.json").is_file()
+    (out / "checkpoints" / "state.json").unlink()  # even without checkpoints: no stale reuse
+    reconstruct(capture, out, _tiny_config(report=False), overwrite=True, progress=False)
+    assert not (out / "report.html").exists() and not (out / "report").exists()
+    assert (out / "groom.usd").is_file()
 
 
 def _cli(*argv):
