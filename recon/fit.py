@@ -734,6 +734,7 @@ def _reconstruct(
         raise GroomfitError(
             f"{out} holds a reconstruction; pass --resume to continue it or --overwrite to start again"
         )
+    t_load = time.perf_counter()
     capture = load_capture(capture_dir)  # bad input stops here, before out/ is touched
     device = torch.device(cfg.device)
     if resume and ckpt.exists():
@@ -764,14 +765,13 @@ def _reconstruct(
             state["seconds"][stage] = round(
                 state["seconds"].get(stage, 0.0) + time.perf_counter() - t0, 3
             )
-        if stage not in state["done"]:
             state["done"].append(stage)
         state.update(extra)
         ckpt.save_state(state)
         _log(progress, f"[{stage}] done in {state['seconds'][stage]:.1f} s")
 
     # (0) load + orientation
-    t0 = time.perf_counter()
+    t0 = t_load
     views = _resized_views(capture, cfg.max_image_size)
     orientations = _orientations(views, out, progress, reuse="load" in state["done"])
     if "load" not in state["done"]:
