@@ -10,9 +10,8 @@ from prior import GroomfitError
 
 def add_fit_flags(p) -> None:
     """Flags shared by ``groomfit reconstruct`` and ``groomfit demo``."""
-    from prior.refine import RefineConfig
+    from apps.cmd_densify import add_refine_flags
 
-    d = RefineConfig()
     p.add_argument("--preset", default="fast", choices=["fast", "quality"],
                    help="step counts and sampling density (default fast)")  # fmt: skip
     p.add_argument("--device", default="cpu", help="torch device, e.g. cuda (default cpu)")
@@ -33,17 +32,13 @@ def add_fit_flags(p) -> None:
     p.add_argument("--export-frame", default="capture", choices=["capture", "head"],
                    help="write grooms in the capture's frame (default) or the template "
                    "head's (metres)")  # fmt: skip
-    p.add_argument("--wisps", type=int, default=d.wisps, metavar="W",
-                   help=f"densify: k-means wisps, 0 = none (default {d.wisps})")  # fmt: skip
-    p.add_argument("--stickiness", type=float, default=d.stickiness, metavar="S",
-                   help=f"densify: wisp stickiness (default {d.stickiness})")  # fmt: skip
-    p.add_argument("--noise", type=float, default=d.noise, metavar="X",
-                   help=f"densify: frequency noise (default {d.noise})")  # fmt: skip
-    p.add_argument("--duplicates", type=int, default=d.duplicates, metavar="K",
-                   help=f"densify: copies of every strand (default {d.duplicates})")  # fmt: skip
+    p.add_argument("--auto-masks", action="store_true",
+                   help="estimate missing hair masks (approximate; supply real ones if you can)")  # fmt: skip
+    add_refine_flags(
+        p, seed=False
+    )  # densification: --method --frame --wisps ... as groomfit densify
     p.add_argument("--no-report", action="store_true", help="skip report.html")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
-    p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
 
 def add_parser(sub) -> None:
@@ -63,15 +58,14 @@ def add_parser(sub) -> None:
 
 
 def config_from_args(args):
-    from prior.refine import RefineConfig
+    from apps.cmd_densify import config_from_args as refine_config
     from recon.fit import preset_config
 
     overrides = {
         "seed": args.seed, "device": args.device, "mode": args.mode,
         "max_image_size": args.max_image_size, "export_frame": args.export_frame,
-        "report": not args.no_report,
-        "refine": RefineConfig(noise=args.noise, wisps=args.wisps, stickiness=args.stickiness,
-                               duplicates=args.duplicates, seed=args.seed),
+        "report": not args.no_report, "auto_masks": args.auto_masks,
+        "upsample": args.method, "upsample_frame": args.frame, "refine": refine_config(args),
     }  # fmt: skip
     for name in ("hairstyle_steps", "strand_steps", "candidates"):
         if getattr(args, name) is not None:

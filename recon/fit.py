@@ -118,7 +118,9 @@ class FitConfig:
     point_smoothness_weight: float = 1e3  # mode "points": bending and stretching
     prune_outside: float = 0.6  # guides with this fraction of points outside the masks go bald
     checkpoint_every: int = 25
-    upsample: str = "bilinear"
+    upsample: str = "bilinear"  # densify: "bilinear" or "nearest"
+    upsample_frame: str = "scalp"  # densify: "scalp" or "global" (prior.densify)
+    auto_masks: bool = False  # estimate missing hair masks (approximate, GrabCut)
     refine: RefineConfig = field(default_factory=RefineConfig)
     export_frame: str = "capture"  # or "head" (template frame, metres)
     report: bool = True
@@ -735,7 +737,8 @@ def _reconstruct(
             f"{out} holds a reconstruction; pass --resume to continue it or --overwrite to start again"
         )
     t_load = time.perf_counter()
-    capture = load_capture(capture_dir)  # bad input stops here, before out/ is touched
+    # bad input stops here, before out/ is touched
+    capture = load_capture(capture_dir, auto_masks=cfg.auto_masks)
     device = torch.device(cfg.device)
     if resume and ckpt.exists():
         state = ckpt.load_state()
@@ -952,7 +955,7 @@ def _reconstruct(
         from prior.densify import upsample
         from prior.refine import refine
 
-        dense = upsample(guides.cpu(), present.cpu(), method=cfg.upsample)
+        dense = upsample(guides.cpu(), present.cpu(), method=cfg.upsample, frame=cfg.upsample_frame)
         _log(
             progress,
             f"[densify] {int(present.sum())} guides -> {len(dense)} strands ({cfg.upsample})",

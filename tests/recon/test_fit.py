@@ -268,3 +268,18 @@ def test_cli_demo_reconstructs_and_scores_in_the_head_frame(capture, tmp_path, c
     capsys.readouterr()
     assert _cli("demo", "--capture", tmp_path / "none", "-o", out) == 2
     assert "demo capture is missing" in capsys.readouterr().err
+
+
+def test_cli_reconstruct_without_masks_needs_auto_masks(capture, tmp_path, capsys):
+    import shutil
+
+    bare = tmp_path / "bare"
+    shutil.copytree(capture, bare, ignore=shutil.ignore_patterns("masks"))
+    flags = ["--hairstyle-steps", 1, "--strand-steps", 1, "--candidates", 1, "--duplicates", 1,
+             "--wisps", 0, "--max-image-size", 96, "--no-report", "--method", "nearest"]  # fmt: skip
+    assert _cli("reconstruct", bare, "-o", tmp_path / "a", *flags) == 2
+    capsys.readouterr()
+    assert _cli("reconstruct", bare, "-o", tmp_path / "b", "--auto-masks", "--json", *flags) == 0
+    assert json.loads(capsys.readouterr().out)["strands"] > 100
+    state = json.loads((tmp_path / "b" / "checkpoints" / "state.json").read_text())
+    assert state["config"]["auto_masks"] and state["config"]["upsample"] == "nearest"
