@@ -70,7 +70,8 @@ Initialisation (needs no user input)
 
 Refinement
     Parameters: a rotation vector applied on the right of the start's rotation
-    (radians, head frame, bounded to 40 degrees), ``log s`` (+-0.5), the
+    (radians, head frame, bounded to 40 degrees), ``log s`` (+-0.5 per run,
+    and within x/÷ ``_SCALE_RANGE`` = 2 of the initial guess over all runs), the
     translation in decimetres of the template (+-1.5) and ``log D`` for x and
     y (+-0.2; z takes minus their sum). The ``_TOP_K`` best candidates (at
     least 45 degrees apart) get a short nlopt LN_BOBYQA run (bounded,
@@ -130,6 +131,7 @@ _LANDMARK_SIGMA_WEAK = 0.03  # m: next to points/silhouettes, landmarks only hol
 _HEAD_SAMPLES = 800  # head vertices projected for the silhouette cost
 _OUTLINE_RAYS = 64  # outline pixels per view
 _TOP_K = 6
+_SCALE_RANGE = 2.0  # the solved scale stays within x/÷ this of the initial guess
 _CONTAIN_WEIGHT = 3.0  # silhouettes: head outside the foreground vs outline not reached
 _UNIT = 0.1  # translation parameter unit: decimetres of the template frame
 _LOWER = np.array([-0.7, -0.7, -0.7, -0.5, -1.5, -1.5, -1.5, -0.2, -0.2])
@@ -726,12 +728,21 @@ def _silhouette_init(
 # --------------------------------------------------------------------------- optimisation
 
 
-def _bobyqa(f, x0: np.ndarray, maxeval: int, xtol: float = 1e-6) -> tuple[np.ndarray, float, bool]:
-    """Minimise ``f`` from ``x0`` with LN_BOBYQA inside the module's bounds;
+def _bobyqa(
+    f,
+    x0: np.ndarray,
+    maxeval: int,
+    xtol: float = 1e-6,
+    log_scale: tuple[float, float] | None = None,
+) -> tuple[np.ndarray, float, bool]:
+    """Minimise ``f`` from ``x0`` with LN_BOBYQA inside the module's bounds
+    (``log_scale``: tighter ``(lower, upper)`` for parameter 3, the log scale);
     returns the best point seen, its value and whether it converged (did not
     run out of evaluations)."""
     n = len(x0)
-    lower, upper = _LOWER[:n], -_LOWER[:n]
+    lower, upper = _LOWER[:n].copy(), -_LOWER[:n]
+    if log_scale is not None:
+        lower[3], upper[3] = max(lower[3], log_scale[0]), min(upper[3], log_scale[1])
     x0 = np.clip(x0, lower, upper)
     best = [np.inf, x0.copy()]
     count = [0]
@@ -936,24 +947,37 @@ def _align_once(
         scored.sort(key=lambda e: (e[0], e[1]))
         starts = _diverse([b for _, _, b in scored], _TOP_K)
 
+    # The scale stays within _SCALE_RANGE of the initial guess over all the
+    # refinements together: each run rebases, and without a total bound the
+    # runs compound towards a degenerate minimum (a head tens of times too big,
+    # all points shrunk onto one patch of its surface, at a *lower* cost).
+    s_ref = starts[0].s if init == "umeyama" else s0
+
+    def scale_bounds(b: _Base) -> tuple[float, float]:
+        return (np.log(s_ref / _SCALE_RANGE / b.s), np.log(s_ref * _SCALE_RANGE / b.s))
+
     # ---- coarse refinement of each start (a short run each, then the best two
     # continue: successive halving); the best again at narrowing sigmas
     def coarse(b: _Base, maxeval: int) -> tuple[_Base, float]:
         x, c, _ = _bobyqa(
-            lambda x: total(*b.decode(x), _SIGMAS[0], coarse=True), np.zeros(7), maxeval, 1e-3
-        )
+            lambda x: total(*b.decode(x), _SIGMAS[0], coarse=True), np.zeros(7), maxeval, 1e-3,
+            scale_bounds(b),
+        )  # fmt: skip
         return b.rebase(x), c
 
     runs = sorted((coarse(b, 60) for b in starts), key=lambda e: e[1])
     runs = sorted((coarse(b, 120) for b, _ in runs[:2]), key=lambda e: e[1])
     base = runs[0][0]
-    x, _, _ = _bobyqa(lambda x: total(*base.decode(x), _SIGMAS[1]), np.zeros(7), 200, 1e-4)
+    x, _, _ = _bobyqa(
+        lambda x: total(*base.decode(x), _SIGMAS[1]), np.zeros(7), 200, 1e-4, scale_bounds(base)
+    )
     base = base.rebase(x)
     for n in (7, 9) if per_axis_scale else (7,):
         for _ in range(3):  # restart around the result while evaluations run out
             x, cost, done = _bobyqa(
-                lambda x, b=base: total(*b.decode(x), _SIGMAS[2]), np.zeros(n), 400
-            )
+                lambda x, b=base: total(*b.decode(x), _SIGMAS[2]), np.zeros(n), 400, 1e-6,
+                scale_bounds(base),
+            )  # fmt: skip
             base = base.rebase(x)
             if done:
                 break
@@ -987,7 +1011,9 @@ def align_head(
     landmarks, keeping the lowest-cost result: a single search lands in the
     face-backwards minimum for about a third of the seeds on the benchmark
     scenes (150 mm off, at a clearly higher cost: 0.77-0.82 against
-    0.53-0.59), and the restarts remove it.
+    0.53-0.59), and the restarts remove it. (Without the total scale bound of
+    the refinement a restart could also end in a head ~30x too big at a
+    *lower* cost, 0.38-0.40 on long_wavy: the lowest cost then was the wrong one.)
     """
     kwargs = dict(
         points=points, masks=masks, cameras=cameras, landmarks=landmarks, hair_masks=hair_masks,

@@ -389,3 +389,21 @@ def test_align_head_keeps_the_lowest_cost_of_its_restarts(monkeypatch):
     monkeypatch.setattr(al, "_align_once", fake)
     best = al.align_head(points=np.zeros((30, 3)), seed=5)
     assert best.cost == 0.55 and seeds == [5, 6, 7, 8]
+
+
+def test_long_hair_points_do_not_run_away_to_a_huge_head():
+    """SfM points of the long_wavy bench scene (3,000 of them; capture frame =
+    template frame): two of four single searches ran away to a head 31x too
+    big (every point shrunk onto one patch of its surface, at a lower cost)
+    before the total scale bound; align_head then picked that one."""
+    from pathlib import Path
+
+    from recon.align import _SCALE_RANGE, _align_once
+
+    pts = np.load(Path(__file__).parent / "data" / "long_wavy_sfm_points.npy").astype(np.float64)
+    kw = dict(masks=None, cameras=None, landmarks=None, hair_masks=None, up=[0.0, 1.0, 0.0],
+              per_axis_scale=False, head=None)  # fmt: skip
+    one = _align_once(points=pts, seed=1, **kw)
+    assert one.scale < 2.1 * _SCALE_RANGE  # the initial guess is ~2 (long hair spreads the points)
+    a = align_head(points=pts, up=[0.0, 1.0, 0.0], seed=0)
+    assert abs(a.scale - 1.0) < 0.01 and np.abs(a.matrix[:3, 3]).max() < 0.003
