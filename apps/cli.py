@@ -25,6 +25,7 @@ from apps import (
     cmd_eval,
     cmd_head,
     cmd_orient,
+    cmd_priors,
     cmd_reconstruct,
     cmd_render,
     cmd_sample,
@@ -36,6 +37,7 @@ from prior import GroomfitError
 COMMANDS = (
     cmd_demo,
     cmd_reconstruct,
+    cmd_priors,
     cmd_head,
     cmd_convert,
     cmd_synth,

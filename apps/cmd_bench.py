@@ -8,10 +8,10 @@ from pathlib import Path
 from prior import GroomfitError
 
 
-def _default_output() -> Path | None:
-    """``benchmarks/RESULTS.md`` of the checkout groomfit runs from, if any."""
+def _default_output(name: str = "RESULTS.md") -> Path | None:
+    """``benchmarks/NAME`` of the checkout groomfit runs from, if any."""
     bench = Path(__file__).resolve().parents[1] / "benchmarks"
-    return bench / "RESULTS.md" if bench.is_dir() else None
+    return bench / name if bench.is_dir() else None
 
 
 def add_parser(sub) -> None:
@@ -23,6 +23,13 @@ def add_parser(sub) -> None:
         "mean: F1 at 2mm/20deg, 3mm/30deg, 4mm/40deg, Chamfer, seconds, peak RSS).",
     )
     p.add_argument("--methods", nargs="+", help="methods to run (default: all)")
+    p.add_argument(
+        "--priors", nargs="+", metavar="NAME",
+        help="compare priors instead: 'all' or names (see `groomfit priors`); the full "
+        "pipeline with each on the same scenes, a table in benchmarks/PRIORS.md (F1, Chamfer, "
+        "messiness vs the truth, seconds, and each prior's held-out encode/decode errors) and "
+        "one figure per scene (the same view reconstructed with each prior)",
+    )  # fmt: skip
     p.add_argument("--scenes", nargs="+", help="scenes to run (default: all)")
     p.add_argument(
         "--scene-dir", type=Path,
@@ -49,15 +56,19 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     from apps.cli import print_json
     from prior.head import cache_dir
-    from recon.bench import METHODS, SCENES, results_markdown, run_bench
+    from recon.bench import SCENES, method_names, results_markdown, run_bench
     from recon.render import RenderConfig
 
     if args.list:
         print("scenes: " + " ".join(s.name for s in SCENES))
-        print("methods: " + " ".join(METHODS))
+        print("methods: " + " ".join(method_names()))
         return 0
     if args.views < 1 or args.size < 16:
         raise GroomfitError("--views must be >= 1 and --size >= 16")
+    if args.priors:
+        if args.methods:
+            raise GroomfitError("--methods and --priors exclude each other")
+        return _run_priors(args)
     output = args.output or _default_output()
     scene_dir = args.scene_dir or cache_dir() / "bench-scenes"
     cfg = RenderConfig(views=args.views, size=args.size)
@@ -88,3 +99,68 @@ def _cores() -> int:
     import os
 
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+
+
+def _run_priors(args) -> int:
+    from apps.cli import print_json
+    from prior.evaluate import hairstyle_metrics, heldout_split
+    from prior.head import cache_dir
+    from prior.registry import load_prior, prior_names
+    from recon.bench import (
+        prior_figure,
+        prior_method,
+        prior_predictions,
+        priors_markdown,
+        run_bench,
+    )
+    from recon.render import RenderConfig
+
+    known = prior_names()
+    if "all" in args.priors and len(args.priors) > 1:
+        raise GroomfitError("--priors takes 'all' or a list of names, not both")
+    names = known if args.priors == ["all"] else args.priors
+    unknown = [n for n in names if n not in known]
+    if unknown:
+        raise GroomfitError(f"unknown prior(s) {', '.join(unknown)}; known: {', '.join(known)}")
+    priors = {
+        n: load_prior(n) for n in names
+    }  # a prior that cannot load fails now, not hours later
+    output = args.output or _default_output("PRIORS.md")
+    if output is not None:
+        output.parent.mkdir(parents=True, exist_ok=True)
+    scene_dir = args.scene_dir or cache_dir() / "bench-scenes"
+    results = run_bench(
+        scene_dir, [prior_method(n) for n in names], args.scenes,
+        RenderConfig(views=args.views, size=args.size), max_points=args.max_points,
+        progress=not args.json, reuse=args.reuse,
+    )  # fmt: skip
+    split = heldout_split()
+    heldout = {}
+    for n, prior in priors.items():
+        if prior.hairstyle_size:
+            heldout[n] = hairstyle_metrics(prior, split)
+    results["heldout"] = heldout
+    figures = {}
+    if output is not None:
+        for scene in results["scenes"]:
+            preds = prior_predictions(scene_dir, scene, names)
+            path = output.parent / "priors" / f"{scene}.jpg"
+            prior_figure(scene_dir / scene, preds, path)
+            figures[scene] = path.relative_to(output.parent).as_posix()
+    header = (
+        "# Comparing priors\n\n"
+        f"`groomfit bench --priors {' '.join(args.priors)}` on {platform.machine()}, {_cores()} "
+        f"cores; the full reconstruction (fast preset) with each prior on the benchmark scenes "
+        f"({args.views} views x {args.size}², see RESULTS.md), scored against the truth. "
+        "'messiness vs GT' is paper Eq. 8 of the dense groom minus the truth's (20K strands each; "
+        "below zero = smoother than the truth)."
+    )
+    if output is not None:
+        output.write_text(priors_markdown(results, names, header, heldout, figures))
+    if args.json:
+        print_json(results)
+    else:
+        print(priors_markdown(results, names, heldout=heldout))
+        if output is not None:
+            print(f"wrote {output}")
+    return 0

@@ -185,11 +185,13 @@ def run(args) -> int:
     check_output(args.output)
     cfg = config_from_args(args)
     if args.guides.suffix == ".safetensors":
-        from prior.model import GroomPrior, load_codes
+        from prior.model import read_codes
+        from prior.registry import load_prior
 
-        prior = GroomPrior.load()
+        codes, meta = read_codes(args.guides)
+        prior = load_prior(meta["prior"])  # the prior that fitted them
         with torch.no_grad():
-            decoded = prior.decode_codes(load_codes(args.guides))
+            decoded = prior.decode_codes(codes)
         guides = decoded.groom(0)
     else:
         guides = Strands.from_curves(read_curves(args.guides))

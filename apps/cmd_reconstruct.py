@@ -21,8 +21,14 @@ def add_fit_flags(p) -> None:
     p.add_argument("--overwrite", action="store_true",
                    help="start afresh even if the output folder holds a run")  # fmt: skip
     p.add_argument(
-        "--mode", default="full", choices=["full", "hairstyle", "points"],
-        help="full pipeline (default); hairstyle code only; or prior-free point optimisation",
+        "--prior", default="groomgen", metavar="NAME",
+        help="the hair prior to fit: groomgen (default), spatial-vae, freq-pca, none "
+        "(prior-free points) or one registered under the groomfit.priors entry point; "
+        "`groomfit priors` lists them",
+    )  # fmt: skip
+    p.add_argument(
+        "--mode", default="full", choices=["full", "hairstyle"],
+        help="full pipeline (default) or the hairstyle code only (stage 3 skipped)",
     )  # fmt: skip
     p.add_argument("--max-image-size", type=int, default=512, metavar="PX",
                    help="downscale views so the long side fits (default 512)")  # fmt: skip
@@ -62,7 +68,7 @@ def config_from_args(args):
     from recon.fit import preset_config
 
     overrides = {
-        "seed": args.seed, "device": args.device, "mode": args.mode,
+        "seed": args.seed, "device": args.device, "mode": args.mode, "prior": args.prior,
         "max_image_size": args.max_image_size, "export_frame": args.export_frame,
         "report": not args.no_report, "auto_masks": args.auto_masks,
         "upsample": args.method, "upsample_frame": args.frame, "refine": refine_config(args),

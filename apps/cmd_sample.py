@@ -65,11 +65,9 @@ def _code(prior, spec: str):
     from prior.strands import Strands
 
     if spec.endswith(".safetensors"):
-        from prior.model import load_codes
-
-        codes = load_codes(spec)
+        codes = _groomgen_codes(spec)
         if "h" not in codes:
-            raise GroomfitError(f"{spec}: holds no hairstyle code h (a --mode points fit)")
+            raise GroomfitError(f"{spec}: holds no hairstyle code h")
         return codes["h"]
     if spec.startswith("seed:"):
         try:
@@ -89,12 +87,25 @@ def _code(prior, spec: str):
     return prior.encode(strands, present)
 
 
+def _groomgen_codes(path):
+    """The tensors of a codes file fitted with the ``groomgen`` prior (sample and
+    interpolate work in its hairstyle space; ``groomfit densify`` takes any prior's)."""
+    from prior import GroomfitError
+    from prior.model import read_codes
+
+    codes, meta = read_codes(path)
+    if meta["prior"] != "groomgen":
+        raise GroomfitError(
+            f"{path}: fitted with the {meta['prior']!r} prior; sample and interpolate use the "
+            "groomgen prior's codes (densify it with `groomfit densify`)"
+        )
+    return codes
+
+
 def _guides(prior, args):
     """The guides ``groomfit sample`` writes: the fitted codes, or a sample."""
     if args.codes is not None:
-        from prior.model import load_codes
-
-        return prior.decode_codes(load_codes(args.codes))
+        return prior.decode_codes(_groomgen_codes(args.codes))
     return prior.decode(prior.sample(args.seed))
 
 

@@ -1,11 +1,12 @@
 """Averaging two curly strands in different spaces (paper Fig. 12 / Sec. 4.3).
 
-    python benchmarks/ablation_freq_vs_spatial.py [--weights DIR]
+    python benchmarks/ablation_freq_vs_spatial.py [--weights DIR] [--spatial-weights DIR]
 
 Pairs of curly strands (long_curly and afro test grooms, different curl
-phases) are averaged (a) in spatial coordinates, (b) in the frequency code
-(amplitudes and phase vectors averaged), (c) in the strand-VAE's frequency
-latent space. The table reports the curl radius of the averages relative to
+phases) are averaged (a) in spatial coordinates, (b) in the spatial
+strand-VAE's latent space (the ``spatial-vae`` prior, ``prior/weights/spatial``),
+(c) in the frequency code (amplitudes and phase vectors averaged), (d) in the
+strand-VAE's frequency latent space -- the five columns of paper Fig. 12. The table reports the curl radius of the averages relative to
 the mean curl radius of their two sources (1.0 = curliness kept); the figure
 shows one pair. Writes docs/freq_vs_spatial.png and docs/freq_vs_spatial.json.
 """
@@ -58,8 +59,13 @@ def draw(strands: list[np.ndarray], titles: list[str], size: int = 260) -> np.nd
     return np.concatenate(panels, 1)
 
 
-def main(weights: Path | None) -> dict:
+def main(weights: Path | None, spatial_weights: Path | None = None) -> dict:
+    from prior.weights import WEIGHTS_DIR
+
     vae = load_strand_vae(weights / "strand_vae.safetensors" if weights else None)
+    spatial_vae = load_strand_vae(
+        (spatial_weights or WEIGHTS_DIR / "spatial") / "strand_vae.safetensors"
+    )
     p = torch.from_numpy(pairs()).float()  # (P, 2, 100, 3)
     zero = torch.zeros(len(p), 3)
     spatial = p.mean(1)
@@ -68,9 +74,12 @@ def main(weights: Path | None) -> dict:
     with torch.no_grad():
         mu, _ = vae.encode(code)
         latent = vae.decode_strands(mu.mean(1), zero)
+        mu_s, _ = spatial_vae.encode_strands(p)
+        spatial_latent = spatial_vae.decode_strands(mu_s.mean(1), zero)
     src = curl_radii(p.reshape(-1, 100, 3).numpy()).reshape(-1, 2).mean(1)
     result = {}
-    for name, s in (("spatial", spatial), ("frequency_code", freq), ("frequency_latent", latent)):
+    for name, s in (("spatial", spatial), ("spatial_latent", spatial_latent),
+                    ("frequency_code", freq), ("frequency_latent", latent)):  # fmt: skip
         r = curl_radii(s.numpy())
         result[name] = {"curl_radius_ratio_median": float(np.median(r / np.maximum(src, 1e-6))),
                         "curl_radius_mm_median": float(np.median(r) * 1000)}  # fmt: skip
@@ -81,12 +90,14 @@ def main(weights: Path | None) -> dict:
         [
             p[i].numpy(),
             spatial[i : i + 1].numpy(),
+            spatial_latent[i : i + 1].numpy(),
             freq[i : i + 1].numpy(),
             latent[i : i + 1].numpy(),
         ],
         [
             "two curly strands",
             "spatial average",
+            "spatial-latent average",
             "frequency-code average",
             "frequency-latent average",
         ],
@@ -100,5 +111,7 @@ def main(weights: Path | None) -> dict:
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--weights", type=Path, default=None)
-    main(ap.parse_args().weights)
+    ap.add_argument("--weights", type=Path, default=None, help="frequency strand-VAE folder")
+    ap.add_argument("--spatial-weights", type=Path, default=None, help="spatial strand-VAE folder")
+    args = ap.parse_args()
+    main(args.weights, args.spatial_weights)

@@ -41,7 +41,6 @@ def heldout_split(per_category: int = 10, data_dir: str | Path | None = None) ->
 @torch.no_grad()
 def strand_vae_metrics(prior: GroomPrior, strands: list[np.ndarray]) -> dict[str, float]:
     """Strand-VAE pos./loc. errors (mm) over grooms given as ``(N_i, 100, 3)`` arrays."""
-    from prior import freq_code as fc
     from prior.eval_metrics import strand_errors_mm
 
     pos, loc, groom = [], [], []
@@ -49,7 +48,7 @@ def strand_vae_metrics(prior: GroomPrior, strands: list[np.ndarray]) -> dict[str
         gt = torch.from_numpy(np.ascontiguousarray(s - s[:, :1], dtype=np.float32))
         for b in range(0, len(gt), 16384):
             chunk = gt[b : b + 16384]
-            mu, _ = prior.strand_vae.encode(fc.encode(chunk))
+            mu, _ = prior.strand_vae.encode_strands(chunk)
             p, q = strand_errors_mm(
                 prior.strand_vae.decode_strands(mu, torch.zeros(len(chunk), 3)), chunk
             )
@@ -76,4 +75,52 @@ def prior_metrics(prior: GroomPrior, split: SplitData) -> dict[str, float]:
     )
     out |= {f"hairstyle_vae_{k}" if k.endswith("err_mm") else k: v for k, v in hv.items()}
     out["grooms"] = int(len(split.strands))
+    return out
+
+
+@torch.no_grad()
+def hairstyle_metrics(prior, split: SplitData, batch: int = 16) -> dict[str, float]:
+    """Any :class:`prior.protocol.Prior` with a hairstyle code on a held-out split:
+    every groom encoded (``encode_guides``) and decoded (``decode_hairstyle``);
+    guide positional / local errors (mm, on the ground truth's present guides,
+    per groom then over grooms), baldness IoU (bald = not ``present``) and
+    relative messiness (mm, paper Table 5). The same numbers for every prior.
+    A prior with a strand-level encoder (``encode_strands``: guides ``(B, T, 100,
+    3)`` -> ``(B, T, D)``, an optional member) also gets
+    ``strand_messiness_rel_mm``: the messiness after the strand level alone, so
+    the smoothing of the two levels can be told apart."""
+    from prior.eval_metrics import strand_errors_mm
+    from prior.groom_stats import messiness
+
+    if prior.hairstyle_size == 0:
+        raise ValueError(f"the prior {prior.name!r} has no hairstyle code")
+    pos, loc, iou, mess_p, mess_g, mess_s = [], [], [], [], [], []
+    strand_level = hasattr(prior, "encode_strands")
+    for s in range(0, len(split.strands), batch):
+        gt = torch.from_numpy(split.strands[s : s + batch]).to(prior.roots.device)
+        present = torch.from_numpy(split.present[s : s + batch]).to(gt.device)
+        g = prior.decode_hairstyle(prior.encode_guides(gt, present))
+        p, q = strand_errors_mm(g.strands.float(), gt)
+        if strand_level:
+            only = prior.decode_strands(prior.encode_strands(gt))
+        for i in range(len(gt)):
+            m = present[i]
+            pos.append(float(p[i][m].mean()))
+            loc.append(float(q[i][m].mean()))
+            bald_p, bald_g = ~g.present[i], ~m
+            union = int((bald_p | bald_g).sum())
+            iou.append(1.0 if union == 0 else int((bald_p & bald_g).sum()) / union)
+            mess_p.append(messiness(g.strands[i][m].cpu().numpy()))
+            mess_g.append(messiness(gt[i][m].cpu().numpy()))
+            if strand_level:
+                mess_s.append(messiness(only[i][m].cpu().numpy()))
+    out = {
+        "hairstyle_pos_err_mm": float(np.mean(pos)),
+        "hairstyle_loc_err_mm": float(np.mean(loc)),
+        "baldness_iou": float(np.mean(iou)),
+        "messiness_rel_mm": float((np.mean(mess_p) - np.mean(mess_g)) * 1000),
+        "grooms": int(len(split.strands)),
+    }
+    if strand_level:
+        out["strand_messiness_rel_mm"] = float((np.mean(mess_s) - np.mean(mess_g)) * 1000)
     return out

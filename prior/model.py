@@ -13,68 +13,99 @@ head (:mod:`prior.head`), in row-major texel order.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from prior import GroomfitError
-from prior import freq_code as fc
 from prior.hairstyle_vae import MAP_SIZE, HairstyleVAE
 from prior.head import GUIDE_RES, TemplateHead, template_head
+from prior.protocol import GuidePrior, Guides
+from prior.regularisers import code_prior, guide_code_regulariser
 from prior.strand_vae import StrandVAE
-from prior.strands import Strands
 from prior.weights import WEIGHTS_DIR, load_hairstyle_vae, load_strand_vae
 
 
-@dataclass
-class Guides:
-    """Decoded guides: ``strands (B, T, 100, 3)`` metres, ``present (B, T)`` bool
-    (False where bald), ``baldness (B, 24, 32)`` probabilities, ``latents (B, T, 64)``."""
+class GroomPrior(GuidePrior):
+    """Strand-VAE + hairstyle-VAE on the template head; the ``groomgen`` prior
+    (and, with the spatial weights, ``spatial-vae``) of :mod:`prior.protocol`.
 
-    strands: torch.Tensor
-    present: torch.Tensor
-    baldness: torch.Tensor
-    latents: torch.Tensor
-
-    def groom(self, i: int = 0) -> Strands:
-        """Groom ``i`` as :class:`Strands` (present guides only, with root UVs)."""
-        scalp = template_head().scalp(GUIDE_RES)
-        uv = torch.from_numpy(scalp.uv[scalp.mask])
-        keep = self.present[i]
-        return Strands(self.strands[i][keep].float(), uv[keep.cpu()].to(self.strands.device))
-
-
-class GroomPrior:
-    """Strand-VAE + hairstyle-VAE on the template head."""
+    Args:
+        strand_vae, hairstyle_vae: the trained networks.
+        head: the template head (default: the shared one).
+        name: the registry name.
+        code_weight: weight of ``‖u‖²`` (per dimension) in :meth:`hairstyle_regulariser`.
+        latent_weight, smoothness_weight: weights of ``‖z‖²`` and of the
+            neighbour smoothness of the latent-map in :meth:`strand_regulariser`.
+    """
 
     bald_threshold = 0.8
+    strand_lr = 0.01  # strand latents have a std of ~0.16
+    strand_steps_scale = 1.0
 
     def __init__(
-        self, strand_vae: StrandVAE, hairstyle_vae: HairstyleVAE, head: TemplateHead | None = None
+        self,
+        strand_vae: StrandVAE,
+        hairstyle_vae: HairstyleVAE,
+        head: TemplateHead | None = None,
+        *,
+        name: str = "groomgen",
+        code_weight: float = 1e-3,
+        latent_weight: float = 1e-3,
+        smoothness_weight: float = 0.3,
     ):
         self.strand_vae = strand_vae.eval()
         self.hairstyle_vae = hairstyle_vae.eval()
+        for p in list(self.strand_vae.parameters()) + list(self.hairstyle_vae.parameters()):
+            p.requires_grad_(False)
         self.head = head or template_head()
         scalp = self.head.scalp(GUIDE_RES)
         self.texels = torch.from_numpy(np.argwhere(scalp.mask))
         self.roots = torch.from_numpy(scalp.positions[scalp.mask])
         self.scalp = torch.from_numpy(scalp.mask.astype(np.float32))
+        self.name = name
+        self.code_weight, self.latent_weight = code_weight, latent_weight
+        self.smoothness_weight = smoothness_weight
+        self._fingerprint = None
 
     @classmethod
-    def load(cls, folder: str | Path | None = None) -> GroomPrior:
-        """Load the shipped weights (or those in ``folder``)."""
+    def load(cls, folder: str | Path | None = None, **options) -> GroomPrior:
+        """Load the shipped weights (or those in ``folder``); ``options`` go to the constructor."""
         folder = Path(folder) if folder else WEIGHTS_DIR
         sv, hv = folder / "strand_vae.safetensors", folder / "hairstyle_vae.safetensors"
         for p in (sv, hv):
             if not p.exists():
                 raise GroomfitError(f"{p}: missing; train it with `groomfit train` (see README)")
-        return cls(load_strand_vae(sv), load_hairstyle_vae(hv))
+        prior = cls(load_strand_vae(sv), load_hairstyle_vae(hv), **options)
+        import hashlib
+
+        digest = hashlib.sha256(sv.read_bytes() + hv.read_bytes()).hexdigest()[:12]
+        prior._fingerprint = f"{prior.name}-{digest}"
+        return prior
 
     @property
     def latent_size(self) -> int:
         return self.hairstyle_vae.cfg.latent
+
+    @property
+    def hairstyle_size(self) -> int:
+        return self.hairstyle_vae.cfg.latent
+
+    @property
+    def strand_size(self) -> int:
+        return self.strand_vae.cfg.latent
+
+    def fingerprint(self) -> str:
+        if self._fingerprint is None:  # built from networks in memory
+            import hashlib
+
+            digest = hashlib.sha256()
+            for net in (self.strand_vae, self.hairstyle_vae):
+                for v in net.state_dict().values():
+                    digest.update(v.detach().cpu().numpy().tobytes())
+            self._fingerprint = f"{self.name}-{digest.hexdigest()[:12]}"
+        return self._fingerprint
 
     def to(self, device) -> GroomPrior:
         self.strand_vae.to(device)
@@ -114,8 +145,7 @@ class GroomPrior:
 
     def encode_strands(self, strands: torch.Tensor) -> torch.Tensor:
         """Guide strands ``(B, T, 100, 3)`` on the scalp texels -> strand latents ``(B, T, 64)``."""
-        code = fc.encode(strands - strands[..., :1, :])
-        return self.strand_vae.encode(code)[0]
+        return self.strand_vae.encode_strands(strands - strands[..., :1, :])[0]
 
     def encode(self, strands: torch.Tensor, present: torch.Tensor | None = None) -> torch.Tensor:
         """Guide strands ``(B, T, 100, 3)`` (``present (B, T)``: False = bald) -> codes ``(B, 512)``."""
@@ -134,23 +164,42 @@ class GroomPrior:
         bald[:, 0, self.texels[:, 0], self.texels[:, 1]] = (~present).float()
         return self.hairstyle_vae.encode(maps, bald, self.scalp)[0]
 
-    def decode_codes(self, codes: dict[str, torch.Tensor]) -> Guides:
-        """Guides of a fitted codes file (:func:`load_codes`): the per-guide
-        latent-map and baldness when present (the reconstruction's stage 3),
-        else the hairstyle code ``h`` decoded."""
-        if "latent_map" in codes and bool(codes["latent_map"].abs().sum() > 0):
-            m = codes["latent_map"].to(self.roots.device).float()
-            if "baldness" in codes:
-                bald = codes["baldness"].to(self.roots.device).float()[:, 0]
-            else:  # no baldness map: hair on every scalp texel
-                bald = torch.zeros(m.shape[0], *MAP_SIZE, device=m.device)
-            lat = m[:, :, self.texels[:, 0], self.texels[:, 1]].transpose(1, 2)
-            strands = self.decode_latents(lat)
-            present = bald[:, self.texels[:, 0], self.texels[:, 1]] <= 0.5
-            return Guides(strands, present, bald, lat)
-        if "h" not in codes:
-            raise GroomfitError("the codes file has neither a latent-map nor a hairstyle code h")
-        return self.decode(codes["h"].to(self.roots.device).float())
+    # --- the Prior protocol (prior.protocol): u = (h - code_mean) / code_std
+
+    def _h(self, u: torch.Tensor) -> torch.Tensor:
+        hv = self.hairstyle_vae
+        return hv.code_mean + hv.code_std * u
+
+    def _u(self, h: torch.Tensor) -> torch.Tensor:
+        hv = self.hairstyle_vae
+        return (h - hv.code_mean) / hv.code_std
+
+    def hairstyle_candidates(self, seed: int, count: int) -> torch.Tensor:
+        """``(count, 512)`` codes of :meth:`sample` in standard units."""
+        return self._u(self.sample(seed, count))
+
+    def encode_guides(self, strands: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
+        return self._u(self.encode(strands, present))
+
+    def decode_hairstyle(self, u: torch.Tensor) -> Guides:
+        return self.decode(self._h(u))
+
+    def hairstyle_regulariser(self, u: torch.Tensor) -> torch.Tensor:
+        return self.code_weight * code_prior(u)
+
+    def initial_strands(self) -> torch.Tensor:
+        """The mean hairstyle's latents ``(T, 64)``."""
+        return self.decode(self.hairstyle_vae.code_mean[None]).latents[0]
+
+    def decode_strands(self, z: torch.Tensor) -> torch.Tensor:
+        return self.decode_latents(z)
+
+    def strand_regulariser(self, z: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
+        return guide_code_regulariser(
+            z, present, self.texels, self.latent_weight, self.smoothness_weight
+        )
+
+    code_for_file, code_from_file = _h, _u  # codes files hold h itself
 
     @staticmethod
     def interpolate(h1: torch.Tensor, h2: torch.Tensor, t: float | torch.Tensor) -> torch.Tensor:
@@ -164,19 +213,31 @@ class GroomPrior:
 
 
 CODES_KEYS = {"h": (1, 512), "latent_map": (1, 64, 24, 32), "baldness": (1, 1, 24, 32)}
+"""The codes of the ``groomgen`` prior; other priors differ in ``h``'s and the
+latent-map's channel counts (``(1, H)``, ``(1, D, 24, 32)``)."""
+
+
+def _check_code_shape(k: str, shape: tuple) -> bool:
+    if k == "h":
+        return len(shape) == 2 and shape[0] == 1
+    if k == "latent_map":
+        return len(shape) == 4 and shape[0] == 1 and shape[2:] == MAP_SIZE
+    if k == "baldness":
+        return shape == (1, 1, *MAP_SIZE)
+    return False
 
 
 def save_codes(path: str | Path, codes: dict[str, torch.Tensor], **meta) -> None:
-    """Write fitted codes (``h (1, 512)``, ``latent_map (1, 64, 24, 32)``,
+    """Write fitted codes (``h (1, H)``, ``latent_map (1, D, 24, 32)``,
     ``baldness (1, 1, 24, 32)`` with 1 = bald; any subset) as safetensors, with
-    ``meta`` (JSON-able) in the metadata."""
+    ``meta`` (JSON-able; ``prior`` names the prior that decodes them) in the metadata."""
     import json
 
     from safetensors.torch import save_file
 
     for k, v in codes.items():
-        if k not in CODES_KEYS or tuple(v.shape) != CODES_KEYS[k]:
-            raise ValueError(f"codes[{k!r}] must be one of {CODES_KEYS} with its shape")
+        if not _check_code_shape(k, tuple(v.shape)):
+            raise ValueError(f"codes[{k!r}] must be one of {CODES_KEYS} (any H, D) with its shape")
     save_file(
         {k: v.detach().cpu().float().contiguous() for k, v in codes.items()},
         str(path),
@@ -184,9 +245,11 @@ def save_codes(path: str | Path, codes: dict[str, torch.Tensor], **meta) -> None
     )
 
 
-def load_codes(path: str | Path) -> dict[str, torch.Tensor]:
-    """Read a codes file written by :func:`save_codes` (``groomfit reconstruct``'s
-    ``codes.safetensors``); raises :class:`GroomfitError` for anything else."""
+def read_codes(path: str | Path) -> tuple[dict[str, torch.Tensor], dict]:
+    """``(codes, meta)`` of a codes file written by :func:`save_codes`
+    (``groomfit reconstruct``'s ``codes.safetensors``); ``meta["prior"]`` is the
+    prior's name (``groomgen`` for files that predate it). Raises
+    :class:`GroomfitError` for anything else."""
     import json
 
     from safetensors import safe_open
@@ -201,7 +264,15 @@ def load_codes(path: str | Path) -> dict[str, torch.Tensor]:
         raise GroomfitError(f"{path}: not a safetensors file ({e})") from None
     if meta.get("kind") != "codes":
         raise GroomfitError(f"{path}: not a groomfit codes file (from `groomfit reconstruct`)")
+    meta.setdefault("prior", "groomgen")
     for k, v in codes.items():
-        if k in CODES_KEYS and tuple(v.shape) != CODES_KEYS[k]:
+        if k in CODES_KEYS and not _check_code_shape(k, tuple(v.shape)):
+            raise GroomfitError(f"{path}: {k} has shape {tuple(v.shape)}")
+        if meta["prior"] == "groomgen" and k in CODES_KEYS and tuple(v.shape) != CODES_KEYS[k]:
             raise GroomfitError(f"{path}: {k} has shape {tuple(v.shape)}, expected {CODES_KEYS[k]}")
-    return codes
+    return codes, meta
+
+
+def load_codes(path: str | Path) -> dict[str, torch.Tensor]:
+    """The tensors of :func:`read_codes`."""
+    return read_codes(path)[0]

@@ -1,5 +1,9 @@
 """Strand-VAE (paper Sec. 3.1): a strand's 459-value frequency code <-> a 64-d latent.
 
+``representation="spatial"`` is the paper's ablation (Sec. 4.3, Table 5): the
+same networks on the strand's root-relative points (297 values) instead of the
+frequency code; it is the ``spatial-vae`` prior of ``groomfit reconstruct --prior``.
+
 Encoder: a 7-layer MLP (input layer, 5 residual hidden layers with batch
 norm, output layer giving mean and log-variance). Decoder, 6 layers: the
 paper's modulated sine network (Mehta et al. 2021; a ReLU modulator MLP
@@ -51,6 +55,7 @@ class StrandVAEConfig:
     net_weight: float = 1.0  # weight of the L1 in the standardised network space; 0 = paper loss
     amplitude_scale: float = 1000.0  # amplitudes enter the losses in mm
     cartesian: bool = True  # network in/out as (Re, Im); False: the raw 459 code (paper)
+    representation: str = "frequency"  # or "spatial": root-relative points (paper's ablation)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -66,8 +71,18 @@ class _ResidualBlock(nn.Module):
         return x + torch.nn.functional.silu(self.norm(self.linear(x)))
 
 
+SPATIAL_SIZE = 99 * 3  # points 1..99 of a root-relative strand (point 0 is the root)
+
+
+def code_size(cfg: StrandVAEConfig) -> int:
+    """Length of a strand's code: 459 (frequency) or 297 (spatial)."""
+    return SPATIAL_SIZE if cfg.representation == "spatial" else fc.CODE_SIZE
+
+
 def net_size(cfg: StrandVAEConfig) -> int:
-    """Width of the network's input/output layer: 306 (Cartesian) or 459."""
+    """Width of the network's input/output layer: 306 (Cartesian), 459 or 297 (spatial)."""
+    if cfg.representation == "spatial":
+        return SPATIAL_SIZE
     return 2 * fc.PART_SIZE if cfg.cartesian else fc.CODE_SIZE
 
 
@@ -179,14 +194,18 @@ class StrandMLPDecoder(nn.Module):
 class StrandVAE(nn.Module):
     """Strand-VAE with its code normalisation.
 
-    ``encode(code) -> (mu, logvar)``, ``decode(z) -> code`` work on raw
-    459-value codes (:mod:`prior.freq_code`); ``decode_strands(z, roots)``
-    gives ``(..., 100, 3)`` points.
+    ``represent(strands)`` turns root-relative strands ``(..., 100, 3)`` into
+    codes: 459-value frequency codes (:mod:`prior.freq_code`) or, with
+    ``representation="spatial"``, 297 point coordinates. ``encode(code) ->
+    (mu, logvar)`` and ``decode(z) -> code`` work on those codes;
+    ``decode_strands(z, roots)`` gives ``(..., 100, 3)`` points.
     """
 
     def __init__(self, cfg: StrandVAEConfig | None = None) -> None:
         super().__init__()
         self.cfg = cfg or StrandVAEConfig()
+        if self.cfg.representation not in ("frequency", "spatial"):
+            raise ValueError(f"unknown representation {self.cfg.representation!r}")
         self.encoder = StrandEncoder(self.cfg)
         if self.cfg.decoder not in ("mlp", "modulated-sine"):
             raise ValueError(f"unknown decoder {self.cfg.decoder!r}")
@@ -196,21 +215,40 @@ class StrandVAE(nn.Module):
         self.register_buffer("code_mean", torch.zeros(net_size(self.cfg)))
         self.register_buffer("code_std", torch.ones(net_size(self.cfg)))
 
+    @property
+    def spatial(self) -> bool:
+        return self.cfg.representation == "spatial"
+
     def _to_net(self, code: torch.Tensor) -> torch.Tensor:
-        return code_to_cartesian(code) if self.cfg.cartesian else code
+        return code_to_cartesian(code) if self.cfg.cartesian and not self.spatial else code
 
     def _from_net(self, x: torch.Tensor) -> torch.Tensor:
-        return cartesian_to_code(x) if self.cfg.cartesian else x
+        return cartesian_to_code(x) if self.cfg.cartesian and not self.spatial else x
+
+    def represent(self, strands: torch.Tensor) -> torch.Tensor:
+        """Root-relative strands ``(..., 100, 3)`` metres -> codes ``(..., 459 or 297)``."""
+        if strands.shape[-2:] != (100, 3):
+            raise ValueError(f"strands must be (..., 100, 3), got {tuple(strands.shape)}")
+        if self.spatial:
+            return strands[..., 1:, :].reshape(*strands.shape[:-2], SPATIAL_SIZE)
+        return fc.encode(strands)
+
+    def strands_of(self, code: torch.Tensor, roots: torch.Tensor) -> torch.Tensor:
+        """Codes ``(..., 459 or 297)`` and roots ``(..., 3)`` -> strands ``(..., 100, 3)``."""
+        if self.spatial:
+            rel = code.reshape(*code.shape[:-1], 99, 3)
+            return torch.cat([roots[..., None, :], roots[..., None, :] + rel], dim=-2)
+        return fc.decode(code, roots)
 
     def set_normalisation(self, codes: torch.Tensor) -> None:
-        """Standardise with the mean and std of training codes ``(N, 459)``."""
+        """Standardise with the mean and std of training codes ``(N, 459 or 297)``."""
         x = self._to_net(codes)
         self.code_mean.copy_(x.mean(0))
         self.code_std.copy_(x.std(0).clamp(min=1e-6))
 
     def encode(self, code: torch.Tensor):
-        if code.shape[-1] != fc.CODE_SIZE:
-            raise ValueError(f"code must be (..., {fc.CODE_SIZE}), got {tuple(code.shape)}")
+        if code.shape[-1] != code_size(self.cfg):
+            raise ValueError(f"code must be (..., {code_size(self.cfg)}), got {tuple(code.shape)}")
         batch = code.shape[:-1]
         x = (self._to_net(code) - self.code_mean) / self.code_std
         mu, logvar = self.encoder(x.reshape(-1, x.shape[-1]))
@@ -223,14 +261,18 @@ class StrandVAE(nn.Module):
         out = self._from_net(
             self.decoder(z.reshape(-1, self.cfg.latent)) * self.code_std + self.code_mean
         )
-        return out.reshape(*batch, fc.CODE_SIZE)
+        return out.reshape(*batch, code_size(self.cfg))
+
+    def encode_strands(self, strands: torch.Tensor):
+        """Root-relative strands ``(..., 100, 3)`` -> ``(mu, logvar)`` ``(..., latent)``."""
+        return self.encode(self.represent(strands))
 
     def decode_strands(self, z: torch.Tensor, roots: torch.Tensor) -> torch.Tensor:
         """Latents ``(..., latent)`` and roots ``(..., 3)`` -> strands ``(..., 100, 3)``."""
-        return fc.decode(self.decode(z), roots)
+        return self.strands_of(self.decode(z), roots)
 
     def forward(self, code: torch.Tensor, generator: torch.Generator | None = None):
-        """Reconstruct codes ``(B, 459)``: returns ``(code_hat, mu, logvar)``."""
+        """Reconstruct codes ``(B, 459 or 297)``: returns ``(code_hat, mu, logvar)``."""
         mu, logvar = self.encode(code)
         eps = torch.randn(mu.shape, generator=generator, device=mu.device, dtype=mu.dtype)
         z = mu + eps * torch.exp(0.5 * logvar) if self.training else mu
@@ -246,7 +288,18 @@ def strand_vae_loss(
     model: StrandVAE | None = None,
 ) -> dict[str, torch.Tensor]:
     """Paper Eq. 1-3 plus the optional position and network-space terms
-    (the latter needs ``model`` for its standardisation); scalars."""
+    (the latter needs ``model`` for its standardisation); scalars. Spatial
+    codes: the position L1 (mm, weight 1) replaces the amplitude and phase terms."""
+    kl = (-0.5 * (1 + logvar - mu.pow(2) - logvar.exp()).sum(-1)).mean()
+    if cfg.representation == "spatial":
+        pos = (code_hat - code).reshape(*code.shape[:-1], 99, 3).norm(dim=-1).mean() * 1000.0
+        out = {"position_mm": pos, "kl": kl}
+        total = pos + cfg.kl_weight * kl
+        if cfg.net_weight > 0 and model is not None:
+            out["net"] = ((code_hat - code) / model.code_std).abs().mean()
+            total = total + cfg.net_weight * out["net"]
+        out["total"] = total
+        return out
     s = cfg.amplitude_scale
     amp_hat, amp = code_hat[..., fc.AMPLITUDE] * s, code[..., fc.AMPLITUDE] * s
     loss_a = (amp_hat - amp).abs().mean()
@@ -257,7 +310,6 @@ def strand_vae_loss(
         code_hat[..., fc.SIN] - code[..., fc.SIN]
     ).abs()
     loss_p = (w * phase).sum(-1).mean() / (fc.NUM_SEGMENTS * 3)
-    kl = (-0.5 * (1 + logvar - mu.pow(2) - logvar.exp()).sum(-1)).mean()
     out = {"amplitude": loss_a, "phase": loss_p, "kl": kl}
     total = loss_a + loss_p + cfg.kl_weight * kl
     if cfg.position_weight > 0:

@@ -14,7 +14,11 @@ user's; none sees ``gt/``. Each (scene, method) runs in a fresh process so
 happens afterwards, against ``gt/groom.*``.
 
 Methods are registered in :data:`METHODS`; the reconstruction adds its stages
-there under their own names and the full pipeline as ``full``.
+there under their own names and the full pipeline as ``full``. Every prior of
+:mod:`prior.registry` is also a method, ``prior:NAME`` (the full pipeline with
+that prior; :func:`prior_method` maps ``groomgen`` to ``full`` and ``none`` to
+``points``, which are the same runs), so ``groomfit bench --priors all``
+compares priors on the same scenes (:func:`priors_markdown`, :func:`prior_figure`).
 """
 
 from __future__ import annotations
@@ -36,6 +40,10 @@ __all__ = [
     "BenchScene",
     "SCENES",
     "METHODS",
+    "method_names",
+    "prior_method",
+    "prior_figure",
+    "priors_markdown",
     "register_real_groom",
     "build_scene",
     "run_method",
@@ -268,22 +276,23 @@ def method_retrieval(capture_dir: Path, work: Path, seeds_per_category: int = 2)
     return _to_capture(dense, matrix)
 
 
-def _method_fit(mode: str, capture_dir: Path, work: Path) -> Curves:
-    """:func:`recon.fit.reconstruct` with the default (``fast``) preset in ``mode``;
-    the groom comes back in the capture frame."""
+def _method_fit(mode: str, capture_dir: Path, work: Path, prior: str = "groomgen") -> Curves:
+    """:func:`recon.fit.reconstruct` with the default (``fast``) preset in ``mode``
+    with ``prior``; the groom comes back in the capture frame."""
     from prior.formats import read_curves
     from recon.fit import preset_config, reconstruct
 
-    cfg = preset_config("fast", mode=mode, report=mode == "full")
-    result = reconstruct(capture_dir, Path(work) / mode, cfg, overwrite=True, progress=False)
+    cfg = preset_config("fast", mode=mode, prior=prior, report=mode == "full")
+    folder = Path(work) / (mode if prior == "groomgen" else f"{mode}-{prior}")
+    result = reconstruct(capture_dir, folder, cfg, overwrite=True, progress=False)
     return read_curves(result.paths["groom_data"])
 
 
 def method_points(capture_dir: Path, work: Path) -> Curves:
-    """Prior-free: the guide points themselves optimised from straight strands
-    with the reconstruction's image losses (plus bending/stretching
-    regularisers), then densified like the full pipeline."""
-    return _method_fit("points", capture_dir, work)
+    """Prior-free (the prior ``none``): the guide points themselves optimised
+    from straight strands with the reconstruction's image losses (plus
+    bending/stretching regularisers), then densified like the full pipeline."""
+    return _method_fit("full", capture_dir, work, prior="none")
 
 
 def method_hairstyle(capture_dir: Path, work: Path) -> Curves:
@@ -328,11 +337,38 @@ def peak_rss_mb() -> float:
     return peak / 2**20 if sys.platform == "darwin" else peak / 1024
 
 
+def prior_method(prior: str) -> str:
+    """The benchmark method that runs the full pipeline with ``prior``."""
+    return {"groomgen": "full", "none": "points"}.get(prior, f"prior:{prior}")
+
+
+def method_names() -> list[str]:
+    """Every runnable method: :data:`METHODS`, then ``prior:NAME`` for the other priors."""
+    from prior.registry import prior_names
+
+    return list(METHODS) + [
+        prior_method(p) for p in prior_names() if prior_method(p) not in METHODS
+    ]
+
+
+def _method(name: str) -> Callable[[Path, Path], Curves]:
+    if name in METHODS:
+        return METHODS[name]
+    if name.startswith("prior:") and name in method_names():
+        prior = name.split(":", 1)[1]
+        return lambda capture, work: _method_fit("full", capture, work, prior=prior)
+    raise GroomfitError(f"unknown method {name!r}; known: {', '.join(method_names())}")
+
+
+def _work_name(method: str) -> str:
+    return method.replace(":", "-")
+
+
 def _worker(name: str, capture_dir: str, work: str, result: str) -> None:
     from prior.formats import write_curves
 
     start = time.perf_counter()
-    groom = METHODS[name](Path(capture_dir), Path(work))
+    groom = _method(name)(Path(capture_dir), Path(work))
     seconds = time.perf_counter() - start
     write_curves(Path(work) / "pred.ply", groom, "m")
     Path(result).write_text(json.dumps({"seconds": seconds, "peak_rss_mb": peak_rss_mb()}))
@@ -345,8 +381,7 @@ def run_method(name: str, capture_dir: Path, work: Path) -> tuple[Curves, dict]:
     """
     from prior.formats import read_curves
 
-    if name not in METHODS:
-        raise GroomfitError(f"unknown method {name!r}; known: {', '.join(METHODS)}")
+    _method(name)  # unknown names fail here, not in the worker
     work = Path(work)
     work.mkdir(parents=True, exist_ok=True)
     result = work / "result.json"
@@ -390,8 +425,7 @@ def run_bench(
 
     methods = list(methods or METHODS)
     for m in methods:
-        if m not in METHODS:
-            raise GroomfitError(f"unknown method {m!r}; known: {', '.join(METHODS)}")
+        _method(m)
     chosen = [s for s in scene_specs if scenes is None or s.name in scenes]
     if scenes is not None:
         unknown = set(scenes) - {s.name for s in scene_specs}
@@ -411,7 +445,7 @@ def run_bench(
         gt = read_curves(next((capture / "gt").glob("groom.*")))
         out["scenes"][scene.name] = {}
         for m in methods:
-            work = Path(scene_root) / "runs" / scene.name / m
+            work = Path(scene_root) / "runs" / scene.name / _work_name(m)
             if reuse and (work / "result.json").is_file() and (work / "pred.ply").is_file():
                 pred, usage = (
                     read_curves(work / "pred.ply"),
@@ -420,6 +454,7 @@ def run_bench(
             else:
                 pred, usage = run_method(m, capture, work)
             metrics = scores(pred, gt, max_points=max_points)
+            metrics["messiness_rel_mm"] = messiness_mm(pred) - messiness_mm(gt)
             metrics.update({k: round(float(v), 3) for k, v in usage.items()})
             out["scenes"][scene.name][m] = metrics
             if progress:
@@ -433,6 +468,24 @@ def run_bench(
         if rows:
             out["methods"][m] = {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
     return out
+
+
+def messiness_mm(groom: Curves, max_strands: int = 20000, seed: int = 0) -> float:
+    """Paper Eq. 8 messiness (mm) of a groom, on at most ``max_strands`` strands
+    (a seeded subset; compare grooms at the same count, since it depends on
+    the root spacing), resampled to 100 points."""
+    from prior.groom_stats import messiness
+    from prior.strands import resample_polylines
+
+    counts = np.asarray(groom.counts)
+    if (counts == 100).all():
+        pts = np.asarray(groom.points).reshape(-1, 100, 3)
+    else:
+        pts = resample_polylines(np.asarray(groom.points), counts, 100)[0].reshape(-1, 100, 3)
+    if len(pts) > max_strands:
+        rng = np.random.default_rng(seed)
+        pts = pts[np.sort(rng.choice(len(pts), max_strands, replace=False))]
+    return messiness(pts) * 1000.0
 
 
 _COLUMNS = (
@@ -458,3 +511,120 @@ def results_markdown(results: dict, header: str = "") -> str:
         vals = " | ".join(f.format(r[k]) for k, _, f in _COLUMNS)
         lines.append(f"| **mean** | **{m}** | {vals} |")
     return "\n".join(lines) + "\n"
+
+
+# ----------------------------------------------------------------------------- comparing priors
+
+_PRIOR_COLUMNS = (
+    ("f1_2mm_20deg", "F1 2mm/20°", "{:.3f}"),
+    ("f1_3mm_30deg", "F1 3mm/30°", "{:.3f}"),
+    ("f1_4mm_40deg", "F1 4mm/40°", "{:.3f}"),
+    ("chamfer_mm", "Chamfer mm", "{:.2f}"),
+    ("messiness_rel_mm", "messiness vs GT mm", "{:+.3f}"),
+    ("seconds", "seconds", "{:.0f}"),
+)
+
+
+def priors_markdown(results: dict, priors: list[str], header: str = "",
+                    heldout: dict | None = None, figures: dict | None = None) -> str:  # fmt: skip
+    """The prior comparison: mean over scenes per prior, then per scene; with
+    ``heldout`` (prior -> :func:`prior.evaluate.hairstyle_metrics`) a table of the
+    priors' own encode/decode errors, and ``figures`` (scene -> relative path) links."""
+    lines = [header.rstrip(), ""] if header else []
+    cols = " | ".join(c[1] for c in _PRIOR_COLUMNS)
+    rule = "|---|" + "---:|" * len(_PRIOR_COLUMNS)
+
+    def row(label, r):
+        return f"| {label} | " + " | ".join(f.format(r[k]) for k, _, f in _PRIOR_COLUMNS) + " |"
+
+    lines += ["## Mean over scenes", "", f"| prior | {cols} |", rule]
+    for p in priors:
+        m = results["methods"].get(prior_method(p))
+        if m:
+            lines.append(row(f"**{p}**", m))
+    lines += ["", "## Per scene", "", f"| scene / prior | {cols} |", rule]
+    for scene, per in results["scenes"].items():
+        for p in priors:
+            if prior_method(p) in per:
+                lines.append(row(f"{scene} / {p}", per[prior_method(p)]))
+    if heldout:
+        lines += ["", "## The priors on held-out recipe grooms (encode, decode)", "",
+                  "| prior | guide pos. err. mm | guide loc. err. mm | baldness IoU | "
+                  "rel. messiness mm | strand level only: rel. messiness mm | grooms |",
+                  "|---|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
+        for p, m in heldout.items():
+            only = m.get("strand_messiness_rel_mm")
+            lines.append(
+                f"| {p} | {m['hairstyle_pos_err_mm']:.2f} | {m['hairstyle_loc_err_mm']:.3f} | "
+                f"{m['baldness_iou']:.3f} | {m['messiness_rel_mm']:+.3f} | "
+                f"{'-' if only is None else f'{only:+.3f}'} | {m['grooms']} |"
+            )
+    if figures:
+        lines += ["", "## Figures", ""]
+        lines += [f"- {scene}: ![{scene}]({path})" for scene, path in figures.items()]
+    return "\n".join(lines) + "\n"
+
+
+def prior_figure(
+    capture_dir: Path, preds: dict, path: Path, view: int = 0, size: int = 320
+) -> Path:
+    """One view of the capture: the photo, the ground truth and each prior's
+    reconstruction (``preds``: label -> :class:`Curves` in the capture frame)
+    drawn over it (depth-coloured, the head hides what is behind it); a JPEG row."""
+    import cv2
+
+    from prior.formats import read_curves
+    from prior.head import template_head
+    from recon.align import load_head_alignment
+    from recon.capture import load_capture
+    from recon.report import draw_strands, project_strands
+
+    capture = load_capture(capture_dir)
+    v = capture.views[min(view, len(capture.views) - 1)]
+    head_mesh = None
+    transform = Path(capture_dir) / "gt" / "head_transform.json"
+    if transform.is_file():
+        import trimesh
+
+        head = template_head()
+        alignment = load_head_alignment(transform)
+        head_mesh = trimesh.Trimesh(alignment.to_capture(np.asarray(head.mesh.vertices)),
+                                    head.mesh.faces, process=False)  # fmt: skip
+    gt = read_curves(next((Path(capture_dir) / "gt").glob("groom.*")))
+    panels = [("photo", v.image)]
+    for label, groom in [("ground truth", gt), *preds.items()]:
+        pts = np.asarray(groom.points).reshape(-1, 100, 3) if (np.asarray(groom.counts) == 100).all() \
+            else None  # fmt: skip
+        if pts is None:
+            from prior.strands import resample_polylines
+
+            pts = resample_polylines(np.asarray(groom.points), np.asarray(groom.counts), 100)[0]
+            pts = pts.reshape(-1, 100, 3)
+        proj = project_strands(pts, v.camera, head_mesh)
+        dim = (v.image * 0.45).astype(np.uint8)
+        panels.append((label, draw_strands(dim, proj, color="depth", max_strands=6000)))
+    tiles = []
+    for label, img in panels:
+        h, w = img.shape[:2]
+        f = size / max(h, w)
+        tile = cv2.resize(img, (round(w * f), round(h * f)), interpolation=cv2.INTER_AREA)
+        cv2.putText(tile, label, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1,
+                    cv2.LINE_AA)  # fmt: skip
+        tiles.append(tile)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), cv2.cvtColor(np.concatenate(tiles, 1), cv2.COLOR_RGB2BGR),
+                [cv2.IMWRITE_JPEG_QUALITY, 85])  # fmt: skip
+    return path
+
+
+def prior_predictions(scene_root: Path, scene: str, priors: list[str]) -> dict:
+    """label -> the finished prediction of each prior on ``scene`` (those that exist)."""
+    from prior.formats import read_curves
+
+    out = {}
+    for p in priors:
+        f = Path(scene_root) / "runs" / scene / _work_name(prior_method(p)) / "pred.ply"
+        if f.is_file():
+            out[p] = read_curves(f)
+    return out

@@ -24,14 +24,19 @@ The fit runs in the template head frame: the cameras are re-expressed there
 there, and the outputs are mapped back to the capture frame (or written in the
 head frame with ``export_frame="head"``).
 
+The prior is any :class:`prior.protocol.Prior` (``FitConfig.prior``, a
+:mod:`prior.registry` name); the fit talks to it through that protocol only.
+A prior without a hairstyle code (``none``: raw points) skips stage 2 and
+starts stage 3 from its own initial codes, without the trust region.
+
 Objective per view ``v`` (:mod:`recon.losses`): orientation of the front
 layer of strands against the measured orientation field, outside-the-mask
 distance of every point the head does not hide, coverage of the mask;
 combined over views by :func:`recon.losses.robust_view_mean`; plus the head
-penetration penalty and the prior terms. ``mode`` selects the variants the
-benchmark compares: ``"full"`` (all stages), ``"hairstyle"`` (stage 3
-skipped: the hairstyle code alone), ``"points"`` (no prior: the guide points
-themselves are optimised from straight strands with the same image losses).
+penetration penalty and the prior's own terms. ``mode`` selects the variants
+the benchmark compares: ``"full"`` (all stages) and ``"hairstyle"`` (stage 3
+skipped: the hairstyle code alone); the prior-free baseline is the prior
+``"none"``.
 """
 
 from __future__ import annotations
@@ -50,10 +55,7 @@ import torch
 from prior import GroomfitError
 from prior.refine import RefineConfig
 from recon.losses import (
-    code_prior,
     coverage_loss,
-    latent_prior,
-    latent_smoothness,
     orientation_loss,
     outside_loss,
     penetration_loss,
@@ -88,34 +90,32 @@ class FitConfig:
 
     Loss weights multiply terms in these units: orientation ``sin²`` (0..1),
     outside and coverage distances in pixels of a 512-pixel image (Huber),
-    penetration in mm², code priors per dimension.
+    penetration in mm², drift in cm². The prior's own terms (‖h‖², ‖z‖²,
+    smoothness) carry the prior's weights (e.g. :class:`prior.model.GroomPrior`'s
+    arguments). Stage 3 runs ``round(strand_steps * prior.strand_steps_scale)``
+    steps: the ``none`` prior's 3.125 gives 250 (fast) and 781 (quality).
     """
 
     preset: str = "fast"
-    mode: str = "full"  # "full", "hairstyle" (code only) or "points" (prior-free)
+    prior: str = "groomgen"  # prior.registry name: groomgen, spatial-vae, freq-pca, none, ...
+    mode: str = "full"  # "full" or "hairstyle" (stage 3 skipped: the hairstyle code only)
     seed: int = 0
     device: str = "cpu"
     max_image_size: int = 512  # views are downscaled so the long side fits
     candidates: int = 64  # prior samples tried as the initial h
     bank: bool = True  # also try the encoded procedural-groom bank
     hairstyle_steps: int = 60
-    strand_steps: int = 80
-    point_steps: int = 250  # mode "points"
+    strand_steps: int = 80  # x the prior's strand_steps_scale (the 'none' prior: 250)
     lr_hairstyle: float = 0.05  # Adam, h in standard units
-    lr_strands: float = 0.01  # Adam, strand latents (std ~0.16)
-    lr_points: float = 0.002  # Adam, metres
+    lr_strands: float | None = None  # Adam, per-guide codes (None: the prior's strand_lr)
     point_stride: int = 3  # every 3rd of the 100 points of a strand enters the losses
     interpolate: int = 2  # image terms also see guides bilinearly upsampled x this (0: guides only)
     coverage_pixels: int = 800  # sampled mask pixels per view
     orientation_weight: float = 1.0
     outside_weight: float = 0.2
     coverage_weight: float = 0.005
-    penetration_weight: float = 0.01
-    code_weight: float = 1e-3
-    latent_weight: float = 1e-3
-    smoothness_weight: float = 0.3
+    penetration_weight: float = 0.01  # (the prior terms' weights belong to each prior)
     anchor_weight: float = 0.05  # drift from each stage's start, per cm² (a trust region)
-    point_smoothness_weight: float = 1e3  # mode "points": bending and stretching
     prune_outside: float = 0.6  # guides with this fraction of points outside the masks go bald
     checkpoint_every: int = 25
     upsample: str = "bilinear"  # densify: "bilinear" or "nearest"
@@ -128,11 +128,17 @@ class FitConfig:
     def validate(self) -> FitConfig:
         if self.preset not in PRESETS:
             raise GroomfitError(f"preset must be one of {', '.join(PRESETS)}, not {self.preset!r}")
-        if self.mode not in ("full", "hairstyle", "points"):
-            raise GroomfitError(f"mode must be full, hairstyle or points, not {self.mode!r}")
+        if self.mode == "points":
+            raise GroomfitError("mode 'points' is now the prior 'none' (--prior none)")
+        if self.mode not in ("full", "hairstyle"):
+            raise GroomfitError(f"mode must be full or hairstyle, not {self.mode!r}")
+        from prior.registry import prior_names
+
+        if self.prior not in prior_names():
+            raise GroomfitError(f"unknown prior {self.prior!r}; known: {', '.join(prior_names())}")
         if self.export_frame not in ("capture", "head"):
             raise GroomfitError("export frame must be 'capture' or 'head'")
-        for name in ("hairstyle_steps", "strand_steps", "point_steps", "candidates"):
+        for name in ("hairstyle_steps", "strand_steps", "candidates"):
             if getattr(self, name) < 0:
                 raise GroomfitError(f"{name.replace('_', '-')} must be >= 0")
         if self.max_image_size < 32:
@@ -173,7 +179,6 @@ PRESETS: dict[str, dict] = {
         "candidates": 256,
         "hairstyle_steps": 150,
         "strand_steps": 250,
-        "point_steps": 600,
         "point_stride": 2,
         "coverage_pixels": 2000,
     },
@@ -336,19 +341,15 @@ class Objective:
 
 
 def hairstyle_bank(prior, seeds_per_category: int = 2, progress: bool = False) -> torch.Tensor:
-    """``(R * seeds, 512)`` hairstyle codes of the procedural training grooms
-    (every recipe, training seeds ``0 .. seeds_per_category - 1``), encoded by
-    the prior; cached next to the template head, keyed by the weights."""
+    """``(R * seeds, H)`` hairstyle codes (the prior's standard units) of the
+    procedural training grooms (every recipe, training seeds ``0 ..
+    seeds_per_category - 1``), encoded by ``prior.encode_guides``; cached in the
+    groomfit cache folder, keyed by ``prior.fingerprint()``."""
     from prior.head import cache_dir
     from prior.synth import RECIPES, generate
-    from prior.weights import WEIGHTS_DIR
 
-    digest = hashlib.sha256()
-    for name in ("strand_vae.safetensors", "hairstyle_vae.safetensors"):
-        p = WEIGHTS_DIR / name
-        if p.exists():
-            digest.update(p.read_bytes())
-    path = cache_dir() / f"hairstyle_bank_{seeds_per_category}_{digest.hexdigest()[:12]}.npy"
+    key = hashlib.sha256(prior.fingerprint().encode()).hexdigest()[:12]
+    path = cache_dir() / f"hairstyle_bank_{prior.name}_{seeds_per_category}_{key}.npy"
     if path.exists():
         try:
             return torch.from_numpy(np.load(path))
@@ -368,7 +369,7 @@ def hairstyle_bank(prior, seeds_per_category: int = 2, progress: bool = False) -
         present[idx] = True
         with torch.no_grad():
             dev = prior.roots.device
-            codes.append(prior.encode(strands[None].to(dev), present[None].to(dev)).cpu())
+            codes.append(prior.encode_guides(strands[None].to(dev), present[None].to(dev)).cpu())
     bank = torch.cat(codes).float()
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(f".tmp{os.getpid()}.npy")
@@ -639,30 +640,10 @@ def _optimise(
     return param.detach()
 
 
-def _straight_guides(prior, length: float = 0.12) -> torch.Tensor:
-    """``(T, 100, 3)`` straight strands along the scalp normals: the prior-free start."""
-    from prior.head import GUIDE_RES
-
-    scalp = prior.head.scalp(GUIDE_RES)
-    n = torch.from_numpy(scalp.normals[scalp.mask]).float().to(prior.roots.device)
-    t = torch.linspace(0, length, 100)
-    return prior.roots.float()[:, None] + t.to(n.device)[None, :, None] * n[:, None]
-
-
 def _drift(strands: torch.Tensor, anchor: torch.Tensor) -> torch.Tensor:
     """Mean squared distance (cm²) between strand points and the stage's
     starting strands ``(T, 100, 3)``: a trust region around the initialisation."""
     return ((strands - anchor) * 100.0).square().sum(-1).mean()
-
-
-def _point_regulariser(pts: torch.Tensor) -> torch.Tensor:
-    """Bending (second differences) and stretching (unequal segments) of
-    ``pts (T, 100, 3)``, metres² per point."""
-    seg = pts[:, 1:] - pts[:, :-1]
-    bend = (seg[:, 1:] - seg[:, :-1]).square().sum(-1).mean()
-    lens = seg.norm(dim=-1)
-    stretch = (lens - lens.mean(1, keepdim=True)).square().mean()
-    return bend + stretch
 
 
 def _to_output(points: np.ndarray, alignment, frame: str) -> np.ndarray:
@@ -723,7 +704,7 @@ def _reconstruct(
     capture_dir, out_dir, cfg: FitConfig, resume, overwrite, progress, on_step
 ) -> FitResult:
     from prior.formats import write_curves
-    from prior.model import GroomPrior
+    from prior.registry import load_prior
     from recon.capture import load_capture
 
     out = Path(out_dir)
@@ -740,6 +721,9 @@ def _reconstruct(
     # bad input stops here, before out/ is touched
     capture = load_capture(capture_dir, auto_masks=cfg.auto_masks)
     device = torch.device(cfg.device)
+    prior = load_prior(cfg.prior, device=str(device))
+    if cfg.mode == "hairstyle" and prior.hairstyle_size == 0:
+        raise GroomfitError(f"the prior {prior.name!r} has no hairstyle code; use --mode full")
     if resume and ckpt.exists():
         state = ckpt.load_state()
         if state["config"] != cfg.to_dict() or state["capture"] != str(Path(capture_dir).resolve()):
@@ -786,40 +770,33 @@ def _reconstruct(
     if "align" not in state["done"]:
         finish("align", t0, alignment={"method": alignment.method, "cost": float(alignment.cost)})
 
-    prior = GroomPrior.load().to(device)
     head = prior.head
     vmaps = _view_maps(views, orientations, alignment, head, cfg, device)
     scale = torch.as_tensor(alignment.per_axis_scale, dtype=torch.float32, device=device)
     objective = Objective(vmaps, scale, head.sdf.to(device), cfg)
-    hv = prior.hairstyle_vae
-    for p in list(prior.strand_vae.parameters()) + list(hv.parameters()):
-        p.requires_grad_(False)
-
-    def decode_h(u: torch.Tensor):
-        return prior.decode(hv.code_mean + hv.code_std * u)
 
     # (2) hairstyle code
     u = None
-    if cfg.mode != "points":
+    if prior.hairstyle_size > 0:
         t0 = time.perf_counter()
         init = ckpt.load_tensors("hairstyle_init")
         if init is None:
-            cands = [prior.sample(cfg.seed, cfg.candidates)] if cfg.candidates else []
-            cands.append(hv.code_mean[None])
+            cands = [prior.hairstyle_candidates(cfg.seed, cfg.candidates)] if cfg.candidates else []
+            cands.append(torch.zeros(1, prior.hairstyle_size, device=device))  # the mean
             if cfg.bank:
                 cands.append(hairstyle_bank(prior, progress=progress).to(device))
             cands = torch.cat(cands)
             scores = []
             with torch.no_grad():
                 for i in range(0, len(cands), 16):
-                    g = prior.decode(cands[i : i + 16])
+                    g = prior.decode_hairstyle(cands[i : i + 16])
                     for k in range(len(g.strands)):
                         if not bool(g.present[k].any()):  # an all-bald candidate
                             scores.append(float("inf"))
                             continue
                         scores.append(float(objective(g.strands[k], g.present[k])[0]))
             best = int(np.argmin(scores))
-            u0 = ((cands[best] - hv.code_mean) / hv.code_std)[None]
+            u0 = cands[best][None]
             ckpt.save_tensors("hairstyle_init", {"u": u0})
             state["hairstyle_candidates"] = {
                 "tried": len(scores),
@@ -835,12 +812,12 @@ def _reconstruct(
             u0 = init["u"].to(device)
 
         with torch.no_grad():
-            anchor_h = decode_h(u0).strands[0]
+            anchor_h = prior.decode_hairstyle(u0).strands[0]
 
         def h_loss(u):
-            g = decode_h(u)
+            g = prior.decode_hairstyle(u)
             total, terms = objective(g.strands[0], g.present[0])
-            reg = cfg.code_weight * code_prior(u) + cfg.anchor_weight * _drift(
+            reg = prior.hairstyle_regulariser(u) + cfg.anchor_weight * _drift(
                 g.strands[0], anchor_h
             )
             return total + reg, terms
@@ -859,64 +836,37 @@ def _reconstruct(
         if "hairstyle" not in state["done"]:
             finish("hairstyle", t0)
 
-    # (3) per-guide strand codes / prior-free points
+    # (3) per-guide codes, from the hairstyle fit (in its trust region) or the prior's start
     t0 = time.perf_counter()
-    texels = prior.texels
-    valid = torch.zeros(24, 32, dtype=torch.bool, device=device)
-    if cfg.mode == "points":
-        present = torch.ones(len(texels), dtype=torch.bool, device=device)
-        start_pts = _straight_guides(prior).to(device)
+    if u is not None:
+        with torch.no_grad():
+            g = prior.decode_hairstyle(u)
+        present, latents, anchor_z = g.present[0].clone(), g.latents[0], g.strands[0]
+    else:
+        present = torch.ones(len(prior.texels), dtype=torch.bool, device=device)
+        latents, anchor_z = prior.initial_strands().to(device), None
+    if cfg.mode == "full":
 
-        def p_loss(p):
-            total, terms = objective(p, present)
-            return total + cfg.point_smoothness_weight * _point_regulariser(p), terms
+        def z_loss(z):
+            strands = prior.decode_strands(z[None])[0]
+            total, terms = objective(strands, present)
+            if anchor_z is not None:
+                total = total + cfg.anchor_weight * _drift(strands[present], anchor_z[present])
+            return total + prior.strand_regulariser(z, present), terms
 
-        guides = _optimise(
-            "points",
-            start_pts,
-            p_loss,
-            cfg.point_steps,
-            cfg.lr_points,
+        latents = _optimise(
+            "strands",
+            latents,
+            z_loss,
+            round(cfg.strand_steps * prior.strand_steps_scale),
+            cfg.lr_strands if cfg.lr_strands is not None else prior.strand_lr,
             ckpt,
             state,
             progress,
             on_step,
         )
-        latents = None
-    else:
-        with torch.no_grad():
-            g = decode_h(u)
-        present = g.present[0].clone()
-        latents = g.latents[0]
-        if cfg.mode == "full":
-            valid[texels[:, 0], texels[:, 1]] = present
-
-            anchor_z = g.strands[0]
-
-            def z_loss(z):
-                strands = prior.decode_latents(z[None])[0]
-                total, terms = objective(strands, present)
-                total = total + cfg.anchor_weight * _drift(strands[present], anchor_z[present])
-                lmap = torch.zeros(1, z.shape[1], 24, 32, device=z.device, dtype=z.dtype)
-                lmap[0, :, texels[:, 0], texels[:, 1]] = z.T
-                reg = cfg.latent_weight * latent_prior(
-                    z[present]
-                ) + cfg.smoothness_weight * latent_smoothness(lmap, valid)
-                return total + reg, terms
-
-            latents = _optimise(
-                "strands",
-                latents,
-                z_loss,
-                cfg.strand_steps,
-                cfg.lr_strands,
-                ckpt,
-                state,
-                progress,
-                on_step,
-            )
-        with torch.no_grad():
-            guides = prior.decode_latents(latents[None])[0]
+    with torch.no_grad():
+        guides = prior.decode_strands(latents[None])[0]
     # baldness: guides mostly outside the masks go bald
     pruned = 0
     if cfg.prune_outside < 1.0:
@@ -936,12 +886,6 @@ def _reconstruct(
             final_terms=final_terms,
             final_loss=round(float(final_total), 5),
         )
-
-    baldness = torch.ones(1, 1, 24, 32)
-    baldness[0, 0, texels[:, 0].cpu(), texels[:, 1].cpu()] = (~present).float().cpu()
-    lmap = torch.zeros(1, 64, 24, 32)
-    if latents is not None:
-        lmap[0, :, texels[:, 0].cpu(), texels[:, 1].cpu()] = latents.T.cpu()
     guides_np = guides[present].cpu().numpy()
 
     # (4) densify
@@ -952,19 +896,12 @@ def _reconstruct(
 
         dense_out = read_curves(dense_path).points.reshape(-1, 100, 3)
     else:
-        from prior.densify import upsample
-        from prior.refine import refine
-
-        dense = upsample(guides.cpu(), present.cpu(), method=cfg.upsample, frame=cfg.upsample_frame)
-        _log(
-            progress,
-            f"[densify] {int(present.sum())} guides -> {len(dense)} strands ({cfg.upsample})",
-        )
-        dense, report = refine(
-            dense,
-            cfg.refine,
+        _log(progress, f"[densify] {int(present.sum())} guides ({cfg.upsample})")
+        dense, report = prior.densify(
+            guides.cpu(), present.cpu(), method=cfg.upsample, frame=cfg.upsample_frame,
+            refine=cfg.refine,
             progress=lambda s, sec, n: _log(progress, f"[densify] {s}: {n} strands, {sec:.1f} s"),
-        )
+        )  # fmt: skip
         dense_out = _to_output(dense.points.numpy(), alignment, cfg.export_frame)
         write_curves(dense_path, _curves(dense_out.astype(np.float32)))
         finish("densify", t0, densify={k: v for k, v in report.items() if k not in ("config",)})
@@ -986,13 +923,9 @@ def _reconstruct(
         paths["guides_usd"],
         _curves(_to_output(guides_np, alignment, cfg.export_frame).astype(np.float32)),
     )
-    codes = {"baldness": baldness}
-    if latents is not None:
-        codes["latent_map"] = lmap
-    if u is not None:
-        codes["h"] = (hv.code_mean + hv.code_std * u).detach().cpu()
     paths["codes"] = out / "codes.safetensors"
-    save_codes(paths["codes"], codes, mode=cfg.mode, frame="template")
+    codes = prior.codes(u, latents, present)
+    save_codes(paths["codes"], codes, prior=prior.name, mode=cfg.mode, frame="template")
     metrics = _metrics(state, cfg, len(dense_out), int(present.sum()), alignment)
     if cfg.report:
         metrics["views"] = _report(
@@ -1033,6 +966,7 @@ def _outside_fraction(guides: torch.Tensor, objective: Objective) -> torch.Tenso
 def _metrics(state: dict, cfg: FitConfig, strands: int, guides: int, alignment) -> dict:
     return {
         "capture": state["capture"],
+        "prior": cfg.prior,
         "mode": cfg.mode,
         "preset": cfg.preset,
         "seed": cfg.seed,

@@ -12,10 +12,8 @@ Image terms (per view; pixels, the SPEC §2 conventions):
 * :func:`coverage_loss` -- the other direction: every (sampled) mask pixel
   should have a projected hair point nearby (a one-sided 2D Chamfer term).
 
-Scene terms: :func:`penetration_loss` (head SDF), priors
-:func:`code_prior` (‖h‖² in standard units), :func:`latent_prior` (‖z‖²),
-:func:`latent_smoothness` (neighbouring guide codes alike), and the
-combination over views :func:`robust_view_mean`, which down-weights the few
+Scene terms: :func:`penetration_loss` (head SDF), and the combination over
+views :func:`robust_view_mean`, which down-weights the few
 views whose loss is far above the others (a wrong mask, a bumped camera).
 """
 
@@ -28,9 +26,6 @@ __all__ = [
     "outside_loss",
     "coverage_loss",
     "penetration_loss",
-    "code_prior",
-    "latent_prior",
-    "latent_smoothness",
     "huber",
     "robust_view_mean",
 ]
@@ -123,31 +118,6 @@ def penetration_loss(sdf: torch.Tensor, margin: float = 0.002) -> torch.Tensor:
     (metres) of hair points: zero for hair at least ``margin`` outside the head.
     Returned in mm² so its scale matches the image terms."""
     return (torch.relu(margin - sdf) * 1e3).square().mean()
-
-
-def code_prior(u: torch.Tensor) -> torch.Tensor:
-    """``‖u‖² / D`` averaged over codes: ``u (B, D)`` is the hairstyle code in
-    standard units (``(h - mean) / std``), so a typical sample scores ~1."""
-    return u.square().mean()
-
-
-def latent_prior(z: torch.Tensor) -> torch.Tensor:
-    """``‖z‖²`` of strand codes ``z (..., 64)``, averaged over strands and channels."""
-    return z.square().mean()
-
-
-def latent_smoothness(latent_map: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-    """Mean squared difference of horizontally and vertically neighbouring codes
-    of a latent-map ``(B, C, H, W)`` where both texels are ``valid (H, W)``."""
-    if latent_map.ndim != 4 or valid.shape != latent_map.shape[-2:]:
-        raise ValueError("latent_map must be (B, C, H, W) and valid (H, W)")
-    v = valid.to(latent_map.dtype)
-    dx = (latent_map[..., :, 1:] - latent_map[..., :, :-1]).square().mean(1)
-    dy = (latent_map[..., 1:, :] - latent_map[..., :-1, :]).square().mean(1)
-    wx, wy = v[:, 1:] * v[:, :-1], v[1:, :] * v[:-1, :]
-    return ((dx * wx).sum() + (dy * wy).sum()) / (
-        latent_map.shape[0] * (wx.sum() + wy.sum()).clamp_min(1.0)
-    )
 
 
 def robust_view_mean(losses: torch.Tensor, c: float = 3.0) -> tuple[torch.Tensor, torch.Tensor]:

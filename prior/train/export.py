@@ -1,5 +1,7 @@
 """Turning a finished run into weights: ``RUN/model.safetensors`` and, with
-``ship``, ``prior/weights/<network>.safetensors`` plus its manifest entry."""
+``ship``, ``prior/weights/[VARIANT/]<network>.safetensors`` plus its entry in
+that folder's ``manifest.json`` (variant ``spatial``: the spatial strand-VAE
+ablation and its hairstyle-VAE, the ``spatial-vae`` prior)."""
 
 from __future__ import annotations
 
@@ -20,9 +22,16 @@ MANIFEST = WEIGHTS_DIR / "manifest.json"
 
 
 def export_run(
-    network: str, model: torch.nn.Module, state: dict, run_dir, data_dir, ship: bool = False
+    network: str,
+    model: torch.nn.Module,
+    state: dict,
+    run_dir,
+    data_dir,
+    ship: bool = False,
+    variant: str = "",
 ) -> dict:
-    """Write the run's best weights with their metadata; returns that metadata."""
+    """Write the run's best weights with their metadata; returns that metadata.
+    ``ship`` copies them into ``prior/weights/`` (``/variant`` when given)."""
     run_dir = Path(run_dir)
     data = read_manifest(data_dir)
     metrics = {k: float(v) for k, v in state["best_metrics"].items() if k != "val"}
@@ -41,13 +50,21 @@ def export_run(
     (run_dir / "model.json").write_text(json.dumps(meta, indent=2))
     info = {**meta, "weights": str(weights)}
     if ship:
-        WEIGHTS_DIR.mkdir(exist_ok=True)
-        name = f"{network.replace('-', '_')}.safetensors"
-        shutil.copyfile(weights, WEIGHTS_DIR / name)
-        manifest = json.loads(MANIFEST.read_text()) if MANIFEST.exists() else {}
-        manifest[network] = {"file": name, **meta, "sha256": sha256(WEIGHTS_DIR / name)}
-        tmp = MANIFEST.with_suffix(".tmp")
-        tmp.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
-        os.replace(tmp, MANIFEST)
-        info["weights"] = str(WEIGHTS_DIR / name)
+        info["weights"] = str(ship_weights(weights, network, meta, variant))
     return info
+
+
+def ship_weights(weights: Path, network: str, meta: dict, variant: str = "") -> Path:
+    """Copy ``weights`` to ``prior/weights/[variant/]<network>.safetensors`` and
+    record ``meta`` (+ file, sha256) under ``network`` in that folder's manifest."""
+    folder = WEIGHTS_DIR / variant if variant else WEIGHTS_DIR
+    folder.mkdir(exist_ok=True)
+    name = f"{network.replace('-', '_')}.safetensors"
+    shutil.copyfile(weights, folder / name)
+    manifest_path = folder / "manifest.json"
+    manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {}
+    manifest[network] = {"file": name, **meta, "sha256": sha256(folder / name)}
+    tmp = manifest_path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+    os.replace(tmp, manifest_path)
+    return folder / name

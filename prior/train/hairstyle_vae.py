@@ -9,7 +9,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from prior import freq_code as fc
 from prior.eval_metrics import strand_errors_mm
 from prior.hairstyle_vae import MAP_SIZE, HairstyleVAE, HairstyleVAEConfig, hairstyle_vae_loss
 from prior.head import GUIDE_RES, template_head
@@ -50,7 +49,7 @@ def strand_latents(strand_vae: StrandVAE, d: SplitData, batch: int = 16384) -> t
     flat = rel[torch.from_numpy(d.present)]
     out = []
     for s in range(0, len(flat), batch):
-        out.append(strand_vae.encode(fc.encode(flat[s : s + batch]))[0])
+        out.append(strand_vae.encode_strands(flat[s : s + batch])[0])
     z = torch.zeros(d.strands.shape[:2] + (strand_vae.cfg.latent,))
     z[torch.from_numpy(d.present)] = torch.cat(out)
     return z

@@ -8,7 +8,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from prior import freq_code as fc
 from prior.eval_metrics import per_groom_mean, strand_errors_mm
 from prior.strand_vae import StrandVAE, StrandVAEConfig, strand_vae_loss
 from prior.synth.dataset import load_split, read_manifest
@@ -37,7 +36,7 @@ def evaluate_strand_vae(model: StrandVAE, data: StrandData, batch: int = 8192) -
     pos, loc = [], []
     for s in range(0, len(data.strands), batch):
         gt = data.strands[s : s + batch]
-        mu, _ = model.encode(fc.encode(gt))
+        mu, _ = model.encode_strands(gt)
         pred = model.decode_strands(mu, torch.zeros(len(gt), 3))
         p, q = strand_errors_mm(pred, gt)
         pos.append(p)
@@ -78,14 +77,14 @@ def train_strand_vae(
             rng.choice(len(train.strands), min(100_000, len(train.strands)), replace=False)
         )
     ]
-    model.set_normalisation(fc.encode(sample))
+    model.set_normalisation(model.represent(sample))
     schedule = BatchSchedule(len(train.strands), batch, loop.seed, rank, world)
     gen = torch.Generator()
 
     def step(m, i: int) -> dict[str, torch.Tensor]:
         # the noise is a function of the step, so a resumed run is exact
         gen.manual_seed(step_seed(loop.seed, i, rank))
-        code = fc.encode(train.strands[torch.from_numpy(schedule(i))])
+        code = model.represent(train.strands[torch.from_numpy(schedule(i))])
         code_hat, mu, logvar = m(code, generator=gen)  # through the DDP wrapper when there is one
         return strand_vae_loss(cfg, code_hat, code, mu, logvar, model)
 

@@ -64,3 +64,38 @@ def test_a_few_steps_reduce_the_loss():
         opt.step()
         first = first if first is not None else float(loss)
     assert float(loss) < 0.7 * first
+
+
+SPATIAL = StrandVAEConfig(hidden=32, latent=8, representation="spatial")
+
+
+def test_spatial_representation_round_trips_and_trains():
+    pts, _ = _codes(256)
+    rel = pts - pts[:, :1]
+    m = StrandVAE(SPATIAL)
+    code = m.represent(rel)
+    assert code.shape == (256, 297)
+    roots = torch.randn(256, 3)
+    torch.testing.assert_close(m.strands_of(code, roots), rel + roots[:, None], atol=1e-6, rtol=0)
+    # the frequency model's represent is the frequency code
+    assert torch.equal(StrandVAE(TINY).represent(rel), fc.encode(rel))
+    with pytest.raises(ValueError):
+        m.encode(fc.encode(rel))  # a 459 code is not a spatial one
+    with pytest.raises(ValueError):
+        StrandVAE(StrandVAEConfig(representation="wavelet"))
+    perfect = strand_vae_loss(SPATIAL, code, code, torch.zeros(256, 8), torch.zeros(256, 8), m)
+    assert float(perfect["total"]) == pytest.approx(0.0, abs=1e-6)
+    torch.manual_seed(0)
+    m.set_normalisation(code)
+    opt = torch.optim.Adam(m.parameters(), 1e-3)
+    first = None
+    for _ in range(60):
+        out, mu, logvar = m(code)
+        loss = strand_vae_loss(SPATIAL, out, code, mu, logvar, m)["total"]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        first = first if first is not None else float(loss.detach())
+    assert float(loss.detach()) < 0.7 * first
+    mu, _ = m.encode_strands(rel[:4])
+    assert m.decode_strands(mu, torch.zeros(4, 3)).shape == (4, 100, 3)

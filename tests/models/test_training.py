@@ -135,3 +135,32 @@ def test_torchrun_two_processes(tiny_data, tmp_path):
     assert (run / "model.safetensors").exists()
     assert [row["step"] for row in json.loads((run / "log.json").read_text())] == [2, 4]
     _ = np
+
+
+def test_spatial_strand_vae_and_freq_pca_train_on_the_same_data(tiny_data, tmp_path):
+    from prior.freq_pca import load_freq_pca
+    from prior.weights import load_strand_vae
+
+    sv = tmp_path / "spatial"
+    assert _train(tiny_data, sv, 3, "--representation", "spatial") == 0
+    vae = load_strand_vae(sv / "model.safetensors")
+    assert vae.cfg.representation == "spatial" and vae.code_std.shape == (297,)
+    run = tmp_path / "pca"
+    assert main(["train", "freq-pca", "--data", str(tiny_data), "-o", str(run), "--components",
+                 "8", "--hairstyle-components", "4", "--json"]) == 0  # fmt: skip
+    meta = json.loads((run / "model.json").read_text())
+    assert meta["network"] == "freq-pca" and meta["config"]["components"] == 8
+    for key in ("strand_pos_err_mm", "hairstyle_pos_err_mm", "baldness_iou", "messiness_rel_mm",
+                "strand_messiness_rel_mm"):  # fmt: skip
+        assert np.isfinite(meta["metrics"][key]), key
+    prior = load_freq_pca(run / "model.safetensors")
+    assert prior.strand_size == 8 and prior.hairstyle_size == 4  # 6 training grooms x 2 mirrors
+    with torch.no_grad():
+        g = prior.decode_hairstyle(prior.hairstyle_candidates(0, 2))
+    assert g.strands.shape == (2, len(prior.texels), 100, 3) and torch.isfinite(g.strands).all()
+    assert main(["train", "freq-pca", "--data", str(tiny_data), "-o", str(tmp_path / "b"),
+                 "--components", "0"]) == 2  # fmt: skip
+    from prior import GroomfitError
+
+    with pytest.raises(GroomfitError, match="not a 'freq-pca'"):
+        load_freq_pca(sv / "model.safetensors")

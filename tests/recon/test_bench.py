@@ -51,6 +51,38 @@ def test_bench_cli_lists_and_rejects_unknown_names(tmp_path, capsys):
     assert "unknown method" in capsys.readouterr().err
     assert main(["bench", "--scenes", "nope", "--scene-dir", str(tmp_path)]) == 2
     assert "unknown scene" in capsys.readouterr().err
+    assert main(["bench", "--priors", "nope", "--scene-dir", str(tmp_path)]) == 2
+    assert "unknown prior(s) nope" in capsys.readouterr().err
+    assert main(["bench", "--priors", "all", "--methods", "full"]) == 2
+    assert "exclude" in capsys.readouterr().err
+    assert main(["bench", "--methods", "prior:nope", "--scene-dir", str(tmp_path)]) == 2
+    assert "unknown method" in capsys.readouterr().err
+
+
+def test_priors_are_methods_and_get_a_table_and_figure(tmp_path):
+    from prior.formats import read_curves
+    from recon.bench import build_scene, method_names, prior_figure, prior_method, priors_markdown
+
+    assert prior_method("groomgen") == "full" and prior_method("none") == "points"
+    assert "prior:freq-pca" in method_names() and "prior:groomgen" not in method_names()
+    scene = BenchScene("tiny", "crew", 2_000_001, roots=60)
+    capture = build_scene(scene, tmp_path, RenderConfig(views=2, size=48, supersample=1))
+    gt = read_curves(capture / "gt" / "groom.ply")
+    path = prior_figure(capture, {"a": gt, "b": gt}, tmp_path / "fig.jpg", size=64)
+    import cv2
+
+    img = cv2.imread(str(path))
+    assert img.shape[1] == 4 * 64  # photo, truth, a, b
+    row = {k: 0.5 for k in ("f1_2mm_20deg", "f1_3mm_30deg", "f1_4mm_40deg", "chamfer_mm",
+                            "messiness_rel_mm", "seconds")}  # fmt: skip
+    res = {"methods": {"full": row, "prior:freq-pca": dict(row, f1_3mm_30deg=0.25)},
+           "scenes": {"tiny": {"full": row}}}  # fmt: skip
+    held = {"groomgen": {"hairstyle_pos_err_mm": 9.7, "hairstyle_loc_err_mm": 0.9,
+                         "baldness_iou": 0.99, "messiness_rel_mm": -0.9, "grooms": 270}}  # fmt: skip
+    md = priors_markdown(res, ["groomgen", "freq-pca"], "# T", held, {"tiny": "priors/tiny.jpg"})
+    assert "| **groomgen** | 0.500 | 0.500 |" in md and "| **freq-pca** | 0.500 | 0.250 |" in md
+    assert "| tiny / groomgen |" in md and "tiny / freq-pca" not in md  # no run there
+    assert "| groomgen | 9.70 |" in md and "![tiny](priors/tiny.jpg)" in md
 
 
 def test_json_output_has_the_documented_shape(tmp_path, capsys):
@@ -60,4 +92,5 @@ def test_json_output_has_the_documented_shape(tmp_path, capsys):
     text = json.dumps(res)
     back = json.loads(text)
     assert set(back) == {"methods", "scenes"}
-    assert set(back["methods"]["mean"]) == set(metric_keys()) | {"seconds", "peak_rss_mb"}
+    assert set(back["methods"]["mean"]) == set(metric_keys()) | {
+        "seconds", "peak_rss_mb", "messiness_rel_mm"}  # fmt: skip

@@ -25,7 +25,7 @@ from recon.fit import (
 
 def _tiny_config(**kw):
     base = dict(
-        candidates=3, bank=False, hairstyle_steps=6, strand_steps=6, point_steps=6,
+        candidates=3, bank=False, hairstyle_steps=6, strand_steps=6,
         checkpoint_every=2, coverage_pixels=200, point_stride=9, interpolate=0, max_image_size=96, report=False,
         refine=RefineConfig(noise=0.0, wisps=0, duplicates=1, penetration=False),
     )  # fmt: skip
@@ -119,9 +119,11 @@ def test_resume_after_an_interrupt_equals_an_uninterrupted_run(capture, tmp_path
 def test_prior_free_and_hairstyle_only_modes(capture, tmp_path):
     from safetensors.torch import load_file
 
-    pts = reconstruct(capture, tmp_path / "p", _tiny_config(mode="points"), progress=False)
-    assert "points" in pts.metrics["history"] and "hairstyle" not in pts.metrics["history"]
+    pts = reconstruct(capture, tmp_path / "p", _tiny_config(prior="none"), progress=False)
+    assert "strands" in pts.metrics["history"] and "hairstyle" not in pts.metrics["history"]
+    assert len(pts.metrics["history"]["strands"]) == round(6 * 3.125)  # the prior's step scale
     assert "h" not in load_file(str(pts.paths["codes"]))
+    assert pts.metrics["prior"] == "none"
     hs = reconstruct(capture, tmp_path / "h", _tiny_config(mode="hairstyle"), progress=False)
     assert "strands" not in hs.metrics["history"]
     assert hs.strands > 1000 and pts.strands > 1000
@@ -177,7 +179,7 @@ def test_hairstyle_bank_is_cached(capture):
     assert bank.shape == (len(RECIPES), 512) and torch.isfinite(bank).all()
     from prior.head import cache_dir
 
-    assert list(cache_dir().glob("hairstyle_bank_1_*.npy"))
+    assert list(cache_dir().glob("hairstyle_bank_groomgen_1_*.npy"))
     assert torch.equal(hairstyle_bank(prior, seeds_per_category=1), bank)
 
 
@@ -186,6 +188,14 @@ def test_bad_inputs(tmp_path, capture):
         reconstruct(tmp_path / "missing", tmp_path / "out", _tiny_config(), progress=False)
     with pytest.raises(GroomfitError, match="mode"):
         preset_config("fast", mode="magic")
+    with pytest.raises(GroomfitError, match="--prior none"):
+        preset_config("fast", mode="points")
+    with pytest.raises(GroomfitError, match="unknown prior 'magic'"):
+        preset_config("fast", prior="magic")
+    with pytest.raises(GroomfitError, match="no hairstyle code"):
+        reconstruct(capture, tmp_path / "hn", _tiny_config(prior="none", mode="hairstyle"),
+                    progress=False)  # fmt: skip
+    assert not (tmp_path / "hn").exists()  # refused before the output folder was made
     with pytest.raises(GroomfitError, match="preset"):
         preset_config("slow")
     with pytest.raises(GroomfitError, match="unknown device"):

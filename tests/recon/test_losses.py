@@ -8,10 +8,8 @@ import pytest
 import torch
 
 from recon.losses import (
-    code_prior,
     coverage_loss,
     huber,
-    latent_smoothness,
     orientation_loss,
     outside_loss,
     penetration_loss,
@@ -102,23 +100,6 @@ def test_penetration_loss():
     assert float(penetration_loss(sdf, 0.002)) == pytest.approx((0 + 0 + 4 + 25) / 4)
     sdf = torch.tensor([0.0005, -0.001], dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(lambda s: penetration_loss(s), (sdf,))
-
-
-def test_priors_and_smoothness():
-    assert float(code_prior(torch.ones(2, 8))) == 1.0
-    valid = torch.zeros(4, 5, dtype=torch.bool)
-    valid[1:3, 1:4] = True
-    flat = torch.ones(1, 3, 4, 5)
-    assert float(latent_smoothness(flat, valid)) == 0.0
-    bumpy = flat.clone()
-    bumpy[0, :, 0, 0] = 100.0  # outside the valid texels: ignored
-    assert float(latent_smoothness(bumpy, valid)) == 0.0
-    bumpy[0, :, 1, 1] = 3.0  # inside: two of the 7 valid neighbour pairs differ by 2
-    assert float(latent_smoothness(bumpy, valid)) == pytest.approx(2 * 4.0 / 7)
-    m = torch.rand(1, 2, 4, 5, dtype=torch.float64, requires_grad=True)
-    assert torch.autograd.gradcheck(lambda m: latent_smoothness(m, valid), (m,))
-    with pytest.raises(ValueError):
-        latent_smoothness(torch.zeros(3, 4, 5), valid)
 
 
 def test_robust_view_mean_downweights_outlier_views():
