@@ -7,16 +7,25 @@ import time
 from pathlib import Path
 
 
-def add_refine_flags(p, seed: bool = True) -> None:
-    """The upsampling and refinement flags, shared with ``groomfit sample --densify``."""
+def add_refine_flags(p, seed: bool = True, method: str | None = None) -> None:
+    """The upsampling and refinement flags, shared with ``groomfit sample --densify``
+    and ``groomfit reconstruct`` (``method``: its default, else ``DEFAULT_METHOD``)."""
+    from prior.densify import DEFAULT_METHOD, METHODS
     from prior.refine import RefineConfig
 
     d = RefineConfig()
+    p.set_defaults(default_method=method or DEFAULT_METHOD)
     p.add_argument(
         "--method",
-        default="bilinear",
-        choices=["nearest", "bilinear"],
-        help="upsampling of the guides to the 216x288 scalp map (default bilinear)",
+        choices=list(METHODS),
+        help="upsampling of the guides to the 216x288 scalp map: the neural upsampler "
+        "(prior/weights/upsampler.safetensors) or a baseline "
+        f"(default {method or DEFAULT_METHOD})",
+    )
+    p.add_argument(
+        "--no-neural",
+        action="store_true",
+        help="upsample by bilinear interpolation instead of the neural upsampler",
     )
     p.add_argument(
         "--frame",
@@ -104,10 +113,28 @@ def _log(line: str) -> None:
     print(line, file=sys.stderr, flush=True)
 
 
+def upsample_method(args) -> str:
+    """``--method`` / ``--no-neural`` -> the upsampling method (checked)."""
+    from prior import GroomfitError
+
+    if args.no_neural and args.method == "neural":
+        raise GroomfitError("--no-neural and --method neural contradict each other")
+    if args.no_neural:
+        return "bilinear"
+    return args.method or args.default_method
+
+
 def config_from_args(args):
     """The validated :class:`prior.refine.RefineConfig` of the flags (raises
-    :class:`GroomfitError` on a bad value, before any work is done)."""
+    :class:`GroomfitError` on a bad value, before any work is done); also
+    resolves ``args.method`` and checks the upsampler weights it needs."""
     from prior.refine import RefineConfig
+
+    args.method = upsample_method(args)
+    if args.method == "neural":
+        from prior.upsampler import shipped_upsampler
+
+        shipped_upsampler()  # missing or broken weights fail here, before any work
 
     return RefineConfig(
         noise=args.noise, wisps=args.wisps, stickiness=args.stickiness,

@@ -28,6 +28,10 @@ def add_parser(sub) -> None:
         "--per-category", type=int, default=10, help="held-out grooms per category (default 10)"
     )
     q.add_argument("--weights", type=Path, help="folder with strand_vae/hairstyle_vae.safetensors")
+    q.add_argument(
+        "--upsampler-per-category", type=int, default=2, metavar="N",
+        help="held-out grooms per category for the upsamplers' penetration (default 2; 0 = skip)",
+    )  # fmt: skip
     q.add_argument("--json", action="store_true", help="print the metrics as JSON")
     q.set_defaults(run=run)
     r = what.add_parser(
@@ -74,8 +78,30 @@ def run(args) -> int:
         metrics["strands"] = int(sum(len(s) for s in strands))
     else:
         metrics = prior_metrics(prior, heldout_split(args.per_category, args.data))
+        if args.upsampler_per_category > 0:
+            metrics |= _upsampler_metrics(args.upsampler_per_category)
     _report(metrics, args.json)
     return 0
+
+
+def _upsampler_metrics(per_category: int) -> dict:
+    """Penetration (per mille of strands, paper Table 4) after nearest, bilinear
+    and the shipped neural upsampler (when its weights are there)."""
+    import sys
+
+    from prior.evaluate import upsampler_penetration
+    from prior.upsampler import WEIGHTS_FILE, shipped_upsampler
+    from prior.weights import WEIGHTS_DIR
+
+    model = shipped_upsampler() if (WEIGHTS_DIR / WEIGHTS_FILE).is_file() else None
+    if model is None:
+        print("no upsampler weights: upsampler_penetration_permille left out", file=sys.stderr)
+    m = upsampler_penetration(model, per_category)["mean"]
+    out = {"nn_penetration_permille": m["nearest_strand"],
+           "bilinear_penetration_permille": m["bilinear_strand"]}  # fmt: skip
+    if model is not None:
+        out["upsampler_penetration_permille"] = m["neural_strand"]
+    return out
 
 
 def run_recon(args) -> int:

@@ -40,9 +40,10 @@ def add_fit_flags(p) -> None:
                    "head's (metres)")  # fmt: skip
     p.add_argument("--auto-masks", action="store_true",
                    help="estimate missing hair masks (approximate; supply real ones if you can)")  # fmt: skip
-    add_refine_flags(
-        p, seed=False
-    )  # densification: --method --frame --wisps ... as groomfit densify
+    from recon.fit import FitConfig
+
+    # densification: --method --frame --wisps ... as groomfit densify
+    add_refine_flags(p, seed=False, method=FitConfig.upsample)
     p.add_argument("--no-report", action="store_true", help="skip report.html")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
@@ -67,11 +68,12 @@ def config_from_args(args):
     from apps.cmd_densify import config_from_args as refine_config
     from recon.fit import preset_config
 
+    refine = refine_config(args)  # resolves args.method
     overrides = {
         "seed": args.seed, "device": args.device, "mode": args.mode, "prior": args.prior,
         "max_image_size": args.max_image_size, "export_frame": args.export_frame,
         "report": not args.no_report, "auto_masks": args.auto_masks,
-        "upsample": args.method, "upsample_frame": args.frame, "refine": refine_config(args),
+        "upsample": args.method, "upsample_frame": args.frame, "refine": refine,
     }  # fmt: skip
     for name in ("hairstyle_steps", "strand_steps", "candidates"):
         if getattr(args, name) is not None:

@@ -1,4 +1,5 @@
-"""``groomfit train strand-vae|hairstyle-vae|freq-pca --data DIR -o RUN``: train the priors.
+"""``groomfit train strand-vae|hairstyle-vae|freq-pca --data DIR -o RUN`` and
+``groomfit train upsampler -o RUN``: train the priors and the neural upsampler.
 
 Multi-process: ``torchrun --nproc_per_node N -m apps train ...`` (gloo on
 CPU, NCCL on GPUs); only rank 0 writes files.
@@ -6,21 +7,25 @@ CPU, NCCL on GPUs); only rank 0 writes files.
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
+
+from prior import GroomfitError
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser(
         "train",
-        help="train the strand-VAE, the hairstyle-VAE or the freq-pca prior",
-        description="Train a network of the prior on a `groomfit dataset` folder. RUN gets "
+        help="train the strand-VAE, the hairstyle-VAE, the freq-pca prior or the upsampler",
+        description="Train a network of the prior on a `groomfit dataset` folder (the "
+        "upsampler makes its own guide/dense recipe pairs in RUN/pairs/). RUN gets "
         "checkpoint.pt (resumable with --resume), best.pt, log.csv, log.json, loss.png and, "
         "at the end, model.safetensors with the config and held-out metrics. --ship also "
         "copies the weights into prior/weights/ and updates its manifest.",
     )
-    p.add_argument("network", choices=["strand-vae", "hairstyle-vae", "freq-pca"])
+    p.add_argument("network", choices=["strand-vae", "hairstyle-vae", "freq-pca", "upsampler"])
     p.add_argument(
-        "--data", type=Path, required=True, help="dataset folder (groomfit dataset -o ...)"
+        "--data", type=Path, help="dataset folder (groomfit dataset -o ...); not for the upsampler"
     )
     p.add_argument("-o", "--output", type=Path, required=True, help="run folder")
     p.add_argument("--resume", action="store_true", help="continue the run in the output folder")
@@ -44,13 +49,31 @@ def add_parser(sub) -> None:
                    help="freq-pca: principal components per strand (default 64)")  # fmt: skip
     p.add_argument("--hairstyle-components", type=int, default=64,
                    help="freq-pca: principal components of the guide map (default 64)")  # fmt: skip
+    p.add_argument("--grooms-per-category", type=int, default=4,
+                   help="upsampler: training pairs per recipe category (default 4)")  # fmt: skip
+    p.add_argument("--crop", type=int, nargs=2, default=(64, 96), metavar=("H", "W"),
+                   help="upsampler: training crop of the 216x288 map (default 64 96)")  # fmt: skip
+    p.add_argument("--width", type=int, help="upsampler: channels (default 32; paper 128)")
+    p.add_argument("--kernel", type=int, help="upsampler: large kernel size (default 7; paper 13)")
+    p.add_argument("--gan-weight", type=float, default=1.0,
+                   help="upsampler: weight of the adversarial term (0 = supervised only)")  # fmt: skip
+    p.add_argument("--rec-weight", type=float, default=0.1,
+                   help="upsampler: weight of the L1 term to the true dense strands "
+                   "(0 = the paper's pure GAN)")  # fmt: skip
+    p.add_argument("--categories", nargs="+", metavar="NAME",
+                   help="upsampler: train (and evaluate) on these recipe categories only")  # fmt: skip
+    p.add_argument("--workers", type=int, default=1,
+                   help="upsampler: processes generating the pairs (default 1)")  # fmt: skip
     p.add_argument("--batch", type=int, help="batch size")
-    p.add_argument("--lr", type=float, default=1e-3, help="initial learning rate (default 1e-3)")
+    p.add_argument("--lr", type=float,
+                   help="initial learning rate (default 1e-3; upsampler: fixed 1e-4)")  # fmt: skip
     p.add_argument("--max-steps", type=int, default=20000)
     p.add_argument("--max-minutes", type=float, default=0.0, help="wall-clock budget (0 = none)")
     p.add_argument("--eval-every", type=int, default=250)
     p.add_argument(
-        "--patience", type=int, default=4, help="evaluations without improvement before lr x0.1"
+        "--patience",
+        type=int,
+        help="evaluations without improvement before lr x0.1 (default 4; upsampler: no decay)",
     )
     p.add_argument(
         "--position-weight",
@@ -77,10 +100,15 @@ def run(args) -> int:
 
     if args.threads:
         torch.set_num_threads(args.threads)
+    if args.network == "upsampler":
+        return _run_upsampler(args)
+    if args.data is None:
+        raise GroomfitError(f"{args.network} needs --data DIR (a `groomfit dataset` folder)")
     if args.network == "freq-pca":
         return _run_freq_pca(args)
-    loop = LoopConfig(lr=args.lr, max_steps=args.max_steps, max_minutes=args.max_minutes,
-                      eval_every=args.eval_every, plateau_patience=args.patience, seed=args.seed)  # fmt: skip
+    loop = LoopConfig(lr=args.lr or 1e-3, max_steps=args.max_steps, max_minutes=args.max_minutes,
+                      eval_every=args.eval_every, plateau_patience=args.patience or 4,
+                      seed=args.seed)  # fmt: skip
     if args.network == "strand-vae":
         from prior.strand_vae import StrandVAEConfig
         from prior.train.strand_vae import train_strand_vae
@@ -94,7 +122,6 @@ def run(args) -> int:
             args.data, args.output, cfg, loop, batch=args.batch or 2048, resume=args.resume
         )
     else:
-        from prior import GroomfitError
         from prior.hairstyle_vae import HairstyleVAEConfig
         from prior.train.hairstyle_vae import train_hairstyle_vae
 
@@ -151,5 +178,50 @@ def _run_freq_pca(args) -> int:
     else:
         metrics = ", ".join(f"{k} {v:.3f}" for k, v in info["metrics"].items())
         print(f"freq-pca: fitted in {info['minutes']:.1f} min; {metrics}")
+        print(f"wrote {info['weights']}")
+    return 0
+
+
+def _run_upsampler(args) -> int:
+    from apps.cli import print_json
+    from prior.evaluate import upsampler_penetration
+    from prior.synth import RECIPES
+    from prior.train.loop import LoopConfig, distributed
+    from prior.train.upsampler import UpsamplerLossConfig, export_upsampler, train_upsampler
+    from prior.upsampler import UpsamplerConfig
+
+    if args.data is not None:
+        raise GroomfitError("the upsampler makes its own training pairs; drop --data")
+    unknown = sorted(set(args.categories or []) - set(RECIPES))
+    if unknown:
+        raise GroomfitError(f"unknown categories {', '.join(unknown)}; known: {', '.join(RECIPES)}")
+    if args.grooms_per_category < 1 or min(args.crop) < 8:
+        raise GroomfitError("--grooms-per-category must be >= 1 and --crop at least 8 8")
+    cfg = UpsamplerConfig()
+    if args.width:
+        cfg.width = args.width
+    if args.kernel:
+        cfg.kernel = args.kernel
+    loss = UpsamplerLossConfig(gan_weight=args.gan_weight, rec_weight=args.rec_weight)
+    if loss.gan_weight < 0 or loss.rec_weight < 0 or loss.gan_weight + loss.rec_weight == 0:
+        raise GroomfitError("--gan-weight and --rec-weight must be >= 0, not both 0")
+    loop = LoopConfig(lr=args.lr or 1e-4, max_steps=args.max_steps, max_minutes=args.max_minutes,
+                      eval_every=args.eval_every, plateau_patience=args.patience or 10**9,
+                      seed=args.seed)  # fmt: skip
+    model, state = train_upsampler(args.output, cfg, loss, loop, per_category=args.grooms_per_category,
+                                   batch=args.batch or 4, crop=tuple(args.crop),
+                                   workers=args.workers, resume=args.resume,
+                                   categories=args.categories)  # fmt: skip
+    rank, _ = distributed()
+    if rank != 0:
+        return 0
+    print("penetration on the held-out recipe grooms ...", file=sys.stderr)
+    info = export_upsampler(model, state, args.output, ship=args.ship,
+                            penetration=upsampler_penetration(model, categories=args.categories))  # fmt: skip
+    if args.json:
+        print_json(info)
+    else:
+        metrics = ", ".join(f"{k} {v:.3f}" for k, v in info["metrics"].items())
+        print(f"upsampler: {state['step']} steps in {state['seconds'] / 60:.1f} min; {metrics}")
         print(f"wrote {info['weights']}")
     return 0

@@ -1,4 +1,4 @@
-"""Densification: speed of every stage, and penetration of nearest vs bilinear.
+"""Densification: speed of every stage, and penetration of nearest vs bilinear vs neural.
 
     python benchmarks/bench_densify.py [--seeds 2] [--categories a,b] [--no-gt]
                                        [--out benchmarks/DENSIFY.md]
@@ -10,7 +10,8 @@
 2. Penetration (the paper's Table 4): held-out synthetic guide grooms
    (``prior.synth.generate(category, seed, roots="guide")`` at the test
    seeds ``split_seeds("test", n)``) upsampled by nearest and bilinear, in
-   the scalp and global frames, before any penetration correction; per
+   the scalp and global frames, and by the shipped neural upsampler (when
+   ``prior/weights/upsampler.safetensors`` is there), before any penetration correction; per
    mille of vertices and of strands inside the head SDF. With the ground
    truth (the same recipe grown on the dense texels) also the mean vertex
    distance to the true dense strand at the same texel (mm).
@@ -32,22 +33,26 @@ from prior.head import template_head
 from prior.refine import RefineConfig, penetration_permille, refine
 from prior.synth import RECIPES, generate
 from prior.synth.dataset import split_seeds
+from prior.upsampler import WEIGHTS_FILE
+from prior.weights import WEIGHTS_DIR
 
+NEURAL = (WEIGHTS_DIR / WEIGHTS_FILE).is_file()
 VARIANTS = (
     ("nearest", "scalp"),
     ("bilinear", "scalp"),
     ("nearest", "global"),
     ("bilinear", "global"),
-)
+) + ((("neural", "scalp"),) if NEURAL else ())
 
 
-def time_pipeline(name: str, guides, present, head, threads: int) -> dict:
+def time_pipeline(name: str, guides, present, head, threads: int, method: str = "bilinear") -> dict:
     old = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
         t0 = time.perf_counter()
-        dense = upsample(guides, present, head=head)
-        row = {"groom": name, "threads": threads, "upsample": time.perf_counter() - t0}
+        dense = upsample(guides, present, head=head, method=method)
+        row = {"groom": name, "method": method, "threads": threads,
+               "upsample": time.perf_counter() - t0}  # fmt: skip
         out, report = refine(dense, RefineConfig(), head)
         row.update(report["seconds"])
         row["total"] = time.perf_counter() - t0
@@ -74,7 +79,8 @@ def texel_error_mm(pred, truth) -> float:
 
 def main(categories: list[str], seeds: int, gt: bool, out: Path | None) -> dict:
     head = template_head()
-    upsample(generate("buzz", 0).strands, head=head)  # warm up (caches, imports)
+    for m in ("bilinear", "neural") if NEURAL else ("bilinear",):  # warm up (caches, weights)
+        upsample(generate("buzz", 0).strands, head=head, method=m)
 
     # 1. timing
     timing = []
@@ -89,11 +95,13 @@ def main(categories: list[str], seeds: int, gt: bool, out: Path | None) -> dict:
         grooms.append(("prior sample seed 3", g.strands[0], g.present[0]))
     except Exception as e:  # no shipped weights: time the synthetic groom only
         print(f"prior sample skipped: {e}")
-    for threads in sorted({torch.get_num_threads(), 1}, reverse=True):
+    runs = [(t, "bilinear") for t in sorted({torch.get_num_threads(), 1}, reverse=True)]
+    runs += [(t, "neural") for t, _ in runs] if NEURAL else []
+    for threads, method in runs:
         for name, guides, present in grooms:
-            row = time_pipeline(name, guides, present, head, threads)
+            row = time_pipeline(name, guides, present, head, threads, method)
             timing.append(row)
-            print(f"{name:22s} threads {threads}: total {row['total']:5.1f} s "
+            print(f"{name:22s} {method} threads {threads}: total {row['total']:5.1f} s "
                   f"({row['strands']} strands; upsample {row['upsample']:.1f}, "
                   f"noise {row['noise']:.1f}, wisps {row['wisps']:.1f}, "
                   f"duplicate {row['duplicate']:.1f}, penetration {row['penetration']:.1f})",
@@ -142,19 +150,20 @@ def report_markdown(timing: list[dict], rows: list[dict], gt: bool, seeds: int) 
         "Seconds per stage (writing the file is not included: 0.4-3 s for 150K strands, "
         "by format).",
         "",
-        "| groom | torch threads | guides | dense | strands | upsample | noise | wisps | "
-        "duplicate | penetration | total | pen. before (‰ vert.) | removed |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| groom | upsampling | torch threads | guides | dense | strands | upsample | noise | "
+        "wisps | duplicate | penetration | total | pen. before (‰ vert.) | removed |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in timing:
         lines.append(
-            f"| {r['groom']} | {r['threads']} | {r['guides']} | {r['dense']} | {r['strands']} | "
+            f"| {r['groom']} | {r['method']} | {r['threads']} | {r['guides']} | {r['dense']} | "
+            f"{r['strands']} | "
             f"{r['upsample']:.1f} | {r['noise']:.1f} | {r['wisps']:.1f} | {r['duplicate']:.1f} | "
             f"{r['penetration']:.1f} | **{r['total']:.1f}** | {r['before']:.2f} | {r['removed']} |"
         )
     lines += [
         "",
-        "## Penetration after upsampling (paper Table 4: NN 0.0 ‰, BL 5.0 ‰ of hairs)",
+        "## Penetration after upsampling (paper Table 4: NN 0.0 ‰, BL 5.0 ‰, ours 1.5 ‰ of hairs)",
         "",
         f"Held-out synthetic guide grooms: every category at {seeds} test seed(s) "
         f"(`split_seeds('test', {seeds})`), upsampled to 216 x 288, no penetration correction. "

@@ -67,7 +67,12 @@ from prior import GroomfitError
 from prior.head import DENSE_RES, GUIDE_RES, TemplateHead, template_head
 from prior.strands import NUM_POINTS, Strands
 
-METHODS = ("nearest", "bilinear")
+METHODS = ("nearest", "bilinear", "neural")
+BASELINES = ("nearest", "bilinear")
+DEFAULT_METHOD = "neural"
+"""What ``groomfit densify`` / ``sample --densify`` and :func:`prior.protocol.densify_guides`
+upsample with unless told (``groomfit reconstruct``: ``recon.fit.FitConfig.upsample``)."""
+"""The fixed-weight methods; ``neural`` predicts its weights (:mod:`prior.upsampler`)."""
 FRAMES = ("scalp", "global")
 ROOT_OFFSET = 2e-4
 """Dense roots sit this far (m) above the scalp (= ``prior.synth.engine.ROOT_OFFSET``)."""
@@ -391,9 +396,9 @@ def _blend(
     return out
 
 
-def _check_method(method: str) -> None:
-    if method not in METHODS:
-        raise GroomfitError(f"method must be one of {', '.join(METHODS)}, not {method!r}")
+def _check_method(method: str, allowed: tuple[str, ...] = METHODS) -> None:
+    if method not in allowed:
+        raise GroomfitError(f"method must be one of {', '.join(allowed)}, not {method!r}")
 
 
 def method_weights(
@@ -401,7 +406,7 @@ def method_weights(
 ) -> torch.Tensor:
     """The fixed ``(5, H, W)`` weight map of a baseline method: one-hot on the
     nearest neighbour (``nearest``) or all on the bilinear channel (``bilinear``)."""
-    _check_method(method)
+    _check_method(method, BASELINES)
     nb = neighbours(resolution, head)
     w = torch.zeros(len(nb), 5)
     if method == "nearest":
@@ -464,7 +469,7 @@ def combine(
         ]
     if weights.ndim != 3 or weights.shape[0] != 5:
         raise ValueError(f"weights must be (5, H, W) or (B, 5, H, W), got {tuple(weights.shape)}")
-    _check_method(bald)
+    _check_method(bald, BASELINES)
     head = head or template_head()
     nb = neighbours(resolution or tuple(weights.shape[-2:]), head)
     gmap = guide_map(guides, present, texels, head)
@@ -484,19 +489,23 @@ def upsample(
     frame: str = "scalp",
     bald_threshold: float = 0.5,
     head: TemplateHead | None = None,
+    upsampler=None,
 ) -> Strands:
-    """Dense strands from guides by a baseline method.
+    """Dense strands from guides.
 
     Args:
         guides: ``(T, 100, 3)`` on the guide texels, :class:`Strands` or
             anything else :func:`guide_map` takes.
         present: ``(T,)`` bool (False = bald) for texel-ordered guides.
         texels: the guide texel of each strand (see :func:`guide_map`).
-        method: ``"nearest"`` or ``"bilinear"``.
+        method: ``"nearest"``, ``"bilinear"`` or ``"neural"`` (the weight map
+            of :class:`prior.upsampler.Upsampler`; 216 x 288 only).
         resolution: the dense map (216 x 288).
         frame: ``"scalp"`` or ``"global"`` (module docstring).
         bald_threshold: bilinear bald weight above which a texel is bald.
         head: the template head (default: the shared one).
+        upsampler: the :class:`prior.upsampler.Upsampler` of ``neural``
+            (default: the shipped weights).
 
     Returns:
         :class:`Strands` ``(K, 100, 3)`` metres with ``root_uv``, one per
@@ -506,10 +515,19 @@ def upsample(
     head = head or template_head()
     nb = neighbours(resolution, head)
     gmap = guide_map(guides, present, texels, head)
-    w5 = torch.zeros(len(nb), 5)
-    if method == "nearest":
-        w5[torch.arange(len(nb)), nb.nearest] = 1.0
+    if method == "neural":
+        from prior.upsampler import shipped_upsampler
+
+        if tuple(resolution) != DENSE_RES:
+            raise GroomfitError(f"the neural upsampler makes {DENSE_RES} maps, not {resolution}")
+        up = upsampler if upsampler is not None else shipped_upsampler()
+        w5 = nb.gather(up.weight_map(gmap.strands, gmap.present, head=head)[None])[0]
     else:
-        w5[:, 4] = 1.0
-    keep = ~_bald_texels(gmap.present, nb, method, bald_threshold)
+        w5 = torch.zeros(len(nb), 5)
+        if method == "nearest":
+            w5[torch.arange(len(nb)), nb.nearest] = 1.0
+        else:
+            w5[:, 4] = 1.0
+    bald = "nearest" if method == "nearest" else "bilinear"
+    keep = ~_bald_texels(gmap.present, nb, bald, bald_threshold)
     return Strands(_blend(w5, gmap, nb, keep, frame), nb.uv[keep])

@@ -124,3 +124,35 @@ def hairstyle_metrics(prior, split: SplitData, batch: int = 16) -> dict[str, flo
     if strand_level:
         out["strand_messiness_rel_mm"] = float((np.mean(mess_s) - np.mean(mess_g)) * 1000)
     return out
+
+
+@torch.no_grad()
+def upsampler_penetration(model=None, per_category: int = 2,
+                          categories: list[str] | None = None) -> dict:  # fmt: skip
+    """Per mille of strands (and vertices) inside the head after upsampling the
+    held-out recipe guide grooms with nearest, bilinear and (with ``model``)
+    the neural upsampler (a :class:`prior.upsampler.Upsampler`); no penetration
+    correction (paper Table 4). Returns per-groom ``rows``, their ``mean`` and
+    ``grooms``; keys ``<method>_strand`` / ``<method>_vertex``."""
+    from prior.densify import upsample
+    from prior.head import template_head
+    from prior.refine import penetration_permille
+    from prior.synth import generate
+
+    head = template_head()
+    rows = []
+    for c in categories or list(RECIPES):
+        for s in split_seeds("test", per_category):
+            g = generate(c, s, roots="guide", head=head)
+            row = {"category": c, "seed": s}
+            for m in ("nearest", "bilinear") + (("neural",) if model is not None else ()):
+                dense = upsample(g.strands, texels=g.texels, method=m, head=head, upsampler=model)
+                row[f"{m}_strand"] = penetration_permille(dense, head, per="strand")
+                row[f"{m}_vertex"] = penetration_permille(dense, head)
+            rows.append(row)
+    mean = {
+        k: float(np.mean([r[k] for r in rows]))
+        for k in rows[0]
+        if k.endswith(("_strand", "_vertex"))
+    }
+    return {"rows": rows, "mean": mean, "grooms": len(rows)}

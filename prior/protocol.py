@@ -183,7 +183,7 @@ def densify_guides(
     guides: torch.Tensor,
     present: torch.Tensor,
     *,
-    method: str = "bilinear",
+    method: str | None = None,
     frame: str = "scalp",
     refine=None,
     progress=None,
@@ -191,11 +191,11 @@ def densify_guides(
     """Guides ``(T, 100, 3)`` on the scalp texels -> the dense groom (~150K strands):
     :func:`prior.densify.upsample` then :func:`prior.refine.refine`. Returns
     ``(Strands, report)``. Priors share it: densification works on guide strands."""
-    from prior.densify import upsample
+    from prior.densify import DEFAULT_METHOD, upsample
     from prior.refine import RefineConfig
     from prior.refine import refine as run_refine
 
-    dense = upsample(guides.cpu(), present.cpu(), method=method, frame=frame)
+    dense = upsample(guides.cpu(), present.cpu(), method=method or DEFAULT_METHOD, frame=frame)
     return run_refine(dense, refine or RefineConfig(), progress=progress)
 
 

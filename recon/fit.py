@@ -53,6 +53,7 @@ import numpy as np
 import torch
 
 from prior import GroomfitError
+from prior.densify import FRAMES, METHODS
 from prior.refine import RefineConfig
 from recon.losses import (
     coverage_loss,
@@ -118,7 +119,9 @@ class FitConfig:
     anchor_weight: float = 0.05  # drift from each stage's start, per cm² (a trust region)
     prune_outside: float = 0.6  # guides with this fraction of points outside the masks go bald
     checkpoint_every: int = 25
-    upsample: str = "bilinear"  # densify: "bilinear" or "nearest"
+    # densify: "neural", "bilinear" or "nearest"; bilinear, which the committed
+    # benchmark tables (benchmarks/RESULTS.md, PRIORS.md) were made with
+    upsample: str = "bilinear"
     upsample_frame: str = "scalp"  # densify: "scalp" or "global" (prior.densify)
     auto_masks: bool = False  # estimate missing hair masks (approximate, GrabCut)
     refine: RefineConfig = field(default_factory=RefineConfig)
@@ -138,6 +141,9 @@ class FitConfig:
             raise GroomfitError(f"unknown prior {self.prior!r}; known: {', '.join(prior_names())}")
         if self.export_frame not in ("capture", "head"):
             raise GroomfitError("export frame must be 'capture' or 'head'")
+        if self.upsample not in METHODS or self.upsample_frame not in FRAMES:
+            raise GroomfitError(f"upsample must be one of {', '.join(METHODS)} and its frame "
+                                f"one of {', '.join(FRAMES)}")  # fmt: skip
         for name in ("hairstyle_steps", "strand_steps", "candidates"):
             if getattr(self, name) < 0:
                 raise GroomfitError(f"{name.replace('_', '-')} must be >= 0")

@@ -42,15 +42,27 @@ def export_run(
         "data": {k: data[k] for k in ("format", "version", "categories", "splits")},
         "steps": int(state["step"]),
         "minutes": round(state["seconds"] / 60, 1),
+    }
+    return write_run_weights(run_dir, meta, lambda path, m: save_weights(model, path, m), ship,
+                             variant)  # fmt: skip
+
+
+def write_run_weights(run_dir: Path, meta: dict, save, ship: bool = False,
+                      variant: str = "") -> dict:  # fmt: skip
+    """Add the machine and command to ``meta``, write ``RUN/model.safetensors``
+    with ``save(path, meta) -> sha256`` and ``RUN/model.json``; ``ship`` also
+    copies the weights into ``prior/weights/``. Returns meta + ``weights`` (path)."""
+    meta = {
+        **meta,
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}",
         "command": "groomfit " + " ".join(sys.argv[1:]),
     }
-    weights = run_dir / "model.safetensors"
-    meta["sha256"] = save_weights(model, weights, meta)
-    (run_dir / "model.json").write_text(json.dumps(meta, indent=2))
+    weights = Path(run_dir) / "model.safetensors"
+    meta["sha256"] = save(weights, meta)
+    (Path(run_dir) / "model.json").write_text(json.dumps(meta, indent=2))
     info = {**meta, "weights": str(weights)}
     if ship:
-        info["weights"] = str(ship_weights(weights, network, meta, variant))
+        info["weights"] = str(ship_weights(weights, meta["network"], meta, variant))
     return info
 
 

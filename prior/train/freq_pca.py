@@ -3,10 +3,6 @@ training strands' frequency codes and of the training guide maps."""
 
 from __future__ import annotations
 
-import json
-import os
-import platform
-import sys
 import time
 from pathlib import Path
 
@@ -15,6 +11,7 @@ import torch
 
 from prior.freq_pca import FreqPCAPrior, fit_freq_pca, save_freq_pca
 from prior.synth.dataset import load_split, read_manifest
+from prior.train.export import write_run_weights
 
 __all__ = ["train_freq_pca"]
 
@@ -56,7 +53,6 @@ def train_freq_pca(
     ``OUT/model.safetensors`` (+ ``model.json``) and with ``ship`` copies it to
     ``prior/weights/freq_pca.safetensors`` with a manifest entry. Returns the metadata."""
     from prior.evaluate import hairstyle_metrics
-    from prior.train.export import ship_weights
 
     start = time.perf_counter()
     out_dir = Path(out_dir)
@@ -78,13 +74,5 @@ def train_freq_pca(
         "metrics": metrics,
         "data": {k: data[k] for k in ("format", "version", "categories", "splits")},
         "minutes": round((time.perf_counter() - start) / 60, 2),
-        "machine": f"{platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}",
-        "command": "groomfit " + " ".join(sys.argv[1:]),
     }
-    weights = out_dir / "model.safetensors"
-    meta["sha256"] = save_freq_pca(weights, tensors, meta)
-    (out_dir / "model.json").write_text(json.dumps(meta, indent=2))
-    info = {**meta, "weights": str(weights)}
-    if ship:
-        info["weights"] = str(ship_weights(weights, "freq-pca", meta))
-    return info
+    return write_run_weights(out_dir, meta, lambda path, m: save_freq_pca(path, tensors, m), ship)

@@ -49,12 +49,27 @@ def test_eval_prior_on_real_grooms(real_dev, capsys):
 
 
 def test_eval_prior_heldout_keys(capsys):
-    assert main(["eval", "prior", "--per-category", "1", "--json"]) == 0
+    assert main(["eval", "prior", "--per-category", "1", "--upsampler-per-category", "0",
+                 "--json"]) == 0  # fmt: skip
     m = json.loads(capsys.readouterr().out)
     for k in ("strand_vae_pos_err_mm", "strand_vae_loc_err_mm", "hairstyle_vae_pos_err_mm",
               "hairstyle_vae_loc_err_mm", "baldness_iou", "messiness_rel_mm"):  # fmt: skip
         assert np.isfinite(m[k]), k
     assert m["grooms"] == 27
+
+
+def test_eval_prior_reports_the_upsamplers_penetration(capsys, monkeypatch):
+    import prior.evaluate as ev
+    from prior.synth import RECIPES
+
+    monkeypatch.setattr(ev, "RECIPES", {"centre_part": RECIPES["centre_part"]})  # keep it short
+    assert main(["eval", "prior", "--per-category", "1", "--upsampler-per-category", "1",
+                 "--json"]) == 0  # fmt: skip
+    m = json.loads(capsys.readouterr().out)
+    assert m["grooms"] == 1
+    # a parting: bilinear blends across it, nearest does not, the upsampler mostly not
+    assert m["bilinear_penetration_permille"] > m["upsampler_penetration_permille"]
+    assert m["upsampler_penetration_permille"] > m["nn_penetration_permille"] >= 0
 
 
 def test_interpolate_rejects_grooms_off_the_template_head(real_dev, tmp_path, capsys):

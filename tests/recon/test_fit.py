@@ -192,6 +192,8 @@ def test_bad_inputs(tmp_path, capture):
         preset_config("fast", mode="points")
     with pytest.raises(GroomfitError, match="unknown prior 'magic'"):
         preset_config("fast", prior="magic")
+    with pytest.raises(GroomfitError, match="upsample must be one of nearest, bilinear, neural"):
+        preset_config("fast", upsample="bicubic")
     with pytest.raises(GroomfitError, match="no hairstyle code"):
         reconstruct(capture, tmp_path / "hn", _tiny_config(prior="none", mode="hairstyle"),
                     progress=False)  # fmt: skip
