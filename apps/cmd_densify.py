@@ -25,7 +25,8 @@ def add_refine_flags(p, seed: bool = True, method: str | None = None) -> None:
     p.add_argument(
         "--no-neural",
         action="store_true",
-        help="upsample by bilinear interpolation instead of the neural upsampler",
+        help="upsample by bilinear interpolation instead of the neural upsampler "
+        "(unless --method names a baseline)",
     )
     p.add_argument(
         "--frame",
@@ -119,9 +120,9 @@ def upsample_method(args) -> str:
 
     if args.no_neural and args.method == "neural":
         raise GroomfitError("--no-neural and --method neural contradict each other")
-    if args.no_neural:
-        return "bilinear"
-    return args.method or args.default_method
+    if args.method:
+        return args.method
+    return "bilinear" if args.no_neural else args.default_method
 
 
 def config_from_args(args):

@@ -54,7 +54,7 @@ def add_parser(sub) -> None:
     p.add_argument("--crop", type=int, nargs=2, default=(64, 96), metavar=("H", "W"),
                    help="upsampler: training crop of the 216x288 map (default 64 96)")  # fmt: skip
     p.add_argument("--width", type=int, help="upsampler: channels (default 32; paper 128)")
-    p.add_argument("--kernel", type=int, help="upsampler: large kernel size (default 7; paper 13)")
+    p.add_argument("--kernel", type=int, help="upsampler: large kernel size (default 5; paper 13)")
     p.add_argument("--gan-weight", type=float, default=1.0,
                    help="upsampler: weight of the adversarial term (0 = supervised only)")  # fmt: skip
     p.add_argument("--rec-weight", type=float, default=0.1,
@@ -106,8 +106,9 @@ def run(args) -> int:
         raise GroomfitError(f"{args.network} needs --data DIR (a `groomfit dataset` folder)")
     if args.network == "freq-pca":
         return _run_freq_pca(args)
-    loop = LoopConfig(lr=args.lr or 1e-3, max_steps=args.max_steps, max_minutes=args.max_minutes,
-                      eval_every=args.eval_every, plateau_patience=args.patience or 4,
+    loop = LoopConfig(lr=1e-3 if args.lr is None else args.lr, max_steps=args.max_steps,
+                      max_minutes=args.max_minutes, eval_every=args.eval_every,
+                      plateau_patience=4 if args.patience is None else args.patience,
                       seed=args.seed)  # fmt: skip
     if args.network == "strand-vae":
         from prior.strand_vae import StrandVAEConfig
@@ -198,15 +199,19 @@ def _run_upsampler(args) -> int:
     if args.grooms_per_category < 1 or min(args.crop) < 8:
         raise GroomfitError("--grooms-per-category must be >= 1 and --crop at least 8 8")
     cfg = UpsamplerConfig()
-    if args.width:
+    if args.width is not None:
         cfg.width = args.width
-    if args.kernel:
+    if args.kernel is not None:
         cfg.kernel = args.kernel
+    cfg.validate()
+    if args.batch is not None and args.batch < 1:
+        raise GroomfitError(f"--batch must be >= 1, not {args.batch}")
     loss = UpsamplerLossConfig(gan_weight=args.gan_weight, rec_weight=args.rec_weight)
     if loss.gan_weight < 0 or loss.rec_weight < 0 or loss.gan_weight + loss.rec_weight == 0:
         raise GroomfitError("--gan-weight and --rec-weight must be >= 0, not both 0")
-    loop = LoopConfig(lr=args.lr or 1e-4, max_steps=args.max_steps, max_minutes=args.max_minutes,
-                      eval_every=args.eval_every, plateau_patience=args.patience or 10**9,
+    loop = LoopConfig(lr=1e-4 if args.lr is None else args.lr, max_steps=args.max_steps,
+                      max_minutes=args.max_minutes, eval_every=args.eval_every,
+                      plateau_patience=10**9 if args.patience is None else args.patience,
                       seed=args.seed)  # fmt: skip
     model, state = train_upsampler(args.output, cfg, loss, loop, per_category=args.grooms_per_category,
                                    batch=args.batch or 4, crop=tuple(args.crop),
@@ -217,7 +222,8 @@ def _run_upsampler(args) -> int:
         return 0
     print("penetration on the held-out recipe grooms ...", file=sys.stderr)
     info = export_upsampler(model, state, args.output, ship=args.ship,
-                            penetration=upsampler_penetration(model, categories=args.categories))  # fmt: skip
+                            penetration=upsampler_penetration(model, categories=args.categories),
+                            categories=args.categories)  # fmt: skip
     if args.json:
         print_json(info)
     else:

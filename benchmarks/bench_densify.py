@@ -9,7 +9,7 @@
    prior sample, at torch's default thread count and at one thread.
 2. Penetration (the paper's Table 4): held-out synthetic guide grooms
    (``prior.synth.generate(category, seed, roots="guide")`` at the test
-   seeds ``split_seeds("test", n)``) upsampled by nearest and bilinear, in
+   seeds after the upsampler's validation seeds) upsampled by nearest and bilinear, in
    the scalp and global frames, and by the shipped neural upsampler (when
    ``prior/weights/upsampler.safetensors`` is there), before any penetration correction; per
    mille of vertices and of strands inside the head SDF. With the ground
@@ -33,7 +33,7 @@ from prior.head import template_head
 from prior.refine import RefineConfig, penetration_permille, refine
 from prior.synth import RECIPES, generate
 from prior.synth.dataset import split_seeds
-from prior.upsampler import WEIGHTS_FILE
+from prior.upsampler import VALIDATION_SEEDS, WEIGHTS_FILE
 from prior.weights import WEIGHTS_DIR
 
 NEURAL = (WEIGHTS_DIR / WEIGHTS_FILE).is_file()
@@ -110,7 +110,7 @@ def main(categories: list[str], seeds: int, gt: bool, out: Path | None) -> dict:
     # 2. penetration, nearest vs bilinear
     rows = []
     for name in categories:
-        for seed in split_seeds("test", seeds):
+        for seed in split_seeds("test", VALIDATION_SEEDS + seeds)[VALIDATION_SEEDS:]:
             g = generate(name, seed, roots="guide", head=head)
             truth = generate(name, seed, roots="dense", head=head).strands if gt else None
             row = {"category": name, "seed": seed}
@@ -166,7 +166,9 @@ def report_markdown(timing: list[dict], rows: list[dict], gt: bool, seeds: int) 
         "## Penetration after upsampling (paper Table 4: NN 0.0 ‰, BL 5.0 ‰, ours 1.5 ‰ of hairs)",
         "",
         f"Held-out synthetic guide grooms: every category at {seeds} test seed(s) "
-        f"(`split_seeds('test', {seeds})`), upsampled to 216 x 288, no penetration correction. "
+        f"(`split_seeds('test', {VALIDATION_SEEDS + seeds})[{VALIDATION_SEEDS}:]`: the first "
+        "test seed is where the upsampler's training picked its checkpoint), upsampled to "
+        "216 x 288, no penetration correction. "
         "Per mille of vertices 1..99 (roots excluded) / of strands with a vertex inside the "
         "head SDF. *scalp*: guides transported along the scalp normals (the default); "
         "*global*: plain root-relative displacements."
@@ -232,6 +234,14 @@ NOTES = """## Notes
 * The per mille of strands is the paper's hair count; vertices are what
   the penetration correction works on. The ground-truth dense grooms have
   (almost) none.
+* Neural (the shipped `prior/weights/upsampler.safetensors`, scalp frame):
+  its weights stay close to bilinear except along parting lines and layered
+  cuts, where it leans towards one side. It roughly halves bilinear's
+  penetration on the parted styles (bob, lob, centre part, curtain bangs,
+  shag) and is about as close to the ground truth; it cannot help the
+  gathered styles (ponytail, bun), whose guides themselves wrap into the
+  head, and they dominate the mean. Its upsampling costs about 1 s more on
+  2 cores (the 12 convolutions over the 216 x 288 map).
 """
 
 

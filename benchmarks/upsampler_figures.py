@@ -7,8 +7,10 @@
   neural upsampler; strands with a vertex inside the head are removed, as
   in the paper, so penetration shows as bald patches along the parting.
   Last column: the per-texel standard deviation of the neural weight map
-  over its 5 channels on the UV map (bilinear everywhere = 0.4; the colour
-  range is its 1st..99th percentile; departures from bilinear light up).
+  over its 5 channels on the UV map, as in the paper (colour range: its
+  1st..99th percentile). Bilinear alone and any one-hot copy both give 0.4,
+  so the map shows where the weights mix or extrapolate; that happens along
+  the parting lines.
 - ``docs/refine_params.jpg`` (Fig. 11 / 18): one guide set densified with
   four (noise, wisps, stickiness) settings.
 """
@@ -26,7 +28,7 @@ from prior.densify import neighbours, upsample
 from prior.head import DENSE_RES, template_head
 from prior.refine import RefineConfig, inside_vertices, refine
 from prior.synth import generate
-from prior.upsampler import Upsampler, shipped_upsampler
+from prior.upsampler import VALIDATION_SEEDS, Upsampler, shipped_upsampler
 from recon.camera import orbit_cameras
 from recon.render import RenderConfig, make_scene, render_view
 
@@ -62,7 +64,8 @@ def _std_image(weights: torch.Tensor, size: int) -> np.ndarray:
     return out
 
 
-def partings_figure(model: Upsampler, size: int = 320, seed: int = 1_000_000) -> Path:
+def partings_figure(model: Upsampler, size: int = 320,
+                    seed: int = 1_000_000 + VALIDATION_SEEDS) -> Path:  # fmt: skip
     head = template_head()
     cam = orbit_cameras(1, size, target=(0.0, 0.06, 0.0), distance=0.6, elevations_deg=(70.0,),
                         fov_deg=30.0)[0]  # fmt: skip
@@ -90,13 +93,13 @@ SETTINGS = (
 )
 
 
-def refine_figure(method: str, size: int = 400, category: str = "long_wavy",
-                  seed: int = 1_000_000) -> Path:  # fmt: skip
+def refine_figure(model: Upsampler, size: int = 400, category: str = "long_wavy",
+                  seed: int = 1_000_000 + VALIDATION_SEEDS) -> Path:  # fmt: skip
     head = template_head()
     cam = orbit_cameras(1, size, target=(0.0, -0.05, 0.0), distance=0.85,
                         elevations_deg=(10.0,), fov_deg=30.0, seed=0)[0]  # fmt: skip
     g = generate(category, seed, roots="guide", head=head)
-    dense = upsample(g.strands, texels=g.texels, method=method, head=head)
+    dense = upsample(g.strands, texels=g.texels, method="neural", head=head, upsampler=model)
     tiles = []
     for label, cfg in SETTINGS:
         groom, _ = refine(dense, cfg, head=head)
@@ -110,7 +113,7 @@ def refine_figure(method: str, size: int = 400, category: str = "long_wavy",
 def main(weights: Path | None = None, which: str = "both") -> list[Path]:
     model = Upsampler.load(weights) if weights else shipped_upsampler()
     out = [partings_figure(model)] if which in ("both", "partings") else []
-    return out + ([refine_figure("neural")] if which in ("both", "refine") else [])
+    return out + ([refine_figure(model)] if which in ("both", "refine") else [])
 
 
 if __name__ == "__main__":

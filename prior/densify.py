@@ -69,10 +69,11 @@ from prior.strands import NUM_POINTS, Strands
 
 METHODS = ("nearest", "bilinear", "neural")
 BASELINES = ("nearest", "bilinear")
+"""The fixed-weight methods; ``neural`` predicts its weights (:mod:`prior.upsampler`)."""
 DEFAULT_METHOD = "neural"
 """What ``groomfit densify`` / ``sample --densify`` and :func:`prior.protocol.densify_guides`
-upsample with unless told (``groomfit reconstruct``: ``recon.fit.FitConfig.upsample``)."""
-"""The fixed-weight methods; ``neural`` predicts its weights (:mod:`prior.upsampler`)."""
+upsample with unless told (``groomfit reconstruct``: ``recon.fit.FitConfig.upsample``;
+:func:`upsample` itself defaults to bilinear, the reference its callers name)."""
 FRAMES = ("scalp", "global")
 ROOT_OFFSET = 2e-4
 """Dense roots sit this far (m) above the scalp (= ``prior.synth.engine.ROOT_OFFSET``)."""

@@ -132,17 +132,20 @@ def upsampler_penetration(model=None, per_category: int = 2,
     """Per mille of strands (and vertices) inside the head after upsampling the
     held-out recipe guide grooms with nearest, bilinear and (with ``model``)
     the neural upsampler (a :class:`prior.upsampler.Upsampler`); no penetration
-    correction (paper Table 4). Returns per-groom ``rows``, their ``mean`` and
-    ``grooms``; keys ``<method>_strand`` / ``<method>_vertex``."""
+    correction (paper Table 4). The test seeds after the ones the upsampler's
+    training validated on (``prior.upsampler.VALIDATION_SEEDS``). Returns
+    per-groom ``rows``, their ``mean`` and ``grooms``; keys
+    ``<method>_strand`` / ``<method>_vertex``."""
     from prior.densify import upsample
     from prior.head import template_head
     from prior.refine import penetration_permille
     from prior.synth import generate
+    from prior.upsampler import VALIDATION_SEEDS
 
     head = template_head()
     rows = []
     for c in categories or list(RECIPES):
-        for s in split_seeds("test", per_category):
+        for s in split_seeds("test", VALIDATION_SEEDS + per_category)[VALIDATION_SEEDS:]:
             g = generate(c, s, roots="guide", head=head)
             row = {"category": c, "seed": s}
             for m in ("nearest", "bilinear") + (("neural",) if model is not None else ()):

@@ -58,6 +58,9 @@ LOW_BANDS = 8  # the paper's cut-off f_i
 CODE_CHANNELS = NUM_SEGMENTS * 3 * LOW_BANDS * 2  # 144
 INPUT_CHANNELS = 5 * CODE_CHANNELS + 12  # 732
 WEIGHTS_FILE = "upsampler.safetensors"
+VALIDATION_SEEDS = 1
+"""Test seeds per category (the first ones) the trainer picks its checkpoint on;
+:func:`prior.evaluate.upsampler_penetration` and the figures use the next ones."""
 NORMS = ("pixel", "instance")
 
 

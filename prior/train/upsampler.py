@@ -28,8 +28,12 @@ codes; the truth averaged over 3 x 3 texels, so the per-strand detail that
 no upsampler can predict does not drown the signal at partings); 0 is the
 paper's pure GAN. Both networks
 step together on one Adam (the generator's term reads the discriminator
-through detached parameters, so each network only follows its own loss), at
-the paper's fixed learning rate of 1e-4. Training runs on random crops.
+through detached parameters, so each network only follows its own loss; the
+shared loop clips their gradients together), at a fixed learning rate (the
+paper's 1e-4 by default; the shipped run used 5e-4). Training runs on random
+crops, in the global frame (plain root-relative displacements; densify then
+applies the weights in its scalp frame) and with zero padding at the crop
+borders that the full map does not have: two known mismatches.
 """
 
 from __future__ import annotations
@@ -53,6 +57,7 @@ from prior.synth import RECIPES, generate
 from prior.synth.dataset import split_seeds
 from prior.train.loop import LoopConfig, distributed, load_best, run_loop, save_weights, step_seed
 from prior.upsampler import (
+    VALIDATION_SEEDS,
     Discriminator,
     Upsampler,
     UpsamplerConfig,
@@ -177,7 +182,8 @@ class UpsamplerGAN(nn.Module):
     def __init__(self, cfg: UpsamplerConfig, loss: UpsamplerLossConfig) -> None:
         super().__init__()
         self.generator = Upsampler(cfg)
-        self.discriminator = Discriminator(cfg)
+        # only with an adversarial term: DDP wants every parameter to get a gradient
+        self.discriminator = Discriminator(cfg) if loss.gan_weight > 0 else None
         self.loss = loss
 
     def strand_map(self, codes: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -200,7 +206,7 @@ class UpsamplerGAN(nn.Module):
         real = self.strand_map(batch["truth"], mask)
         out: dict[str, torch.Tensor] = {}
         total = w.new_zeros(())
-        if self.loss.gan_weight > 0:
+        if self.discriminator is not None:
             d_fake = self.discriminator(fake.detach())
             d_real = self.discriminator(real)
             out["d"] = ((d_fake - d_real + d_fake**2 + d_real**2) * mask).sum() / n
@@ -326,7 +332,7 @@ def train_upsampler(
     loss: UpsamplerLossConfig | None = None,
     loop: LoopConfig | None = None,
     per_category: int = 3,
-    test_per_category: int = 1,
+    test_per_category: int = VALIDATION_SEEDS,
     batch: int = 4,
     crop: tuple[int, int] = (64, 96),
     workers: int = 1,
@@ -340,9 +346,20 @@ def train_upsampler(
     out_dir = Path(out_dir)
     rank, world = distributed()
     torch.manual_seed(loop.seed)
+    ckpt = out_dir / "checkpoint.pt"
+    if ckpt.exists() and not resume:  # before the pairs: making them takes minutes
+        raise GroomfitError(f"{out_dir} already holds a run; pass --resume to continue it "
+                            "or choose a new -o")  # fmt: skip
+    if resume and not ckpt.exists():
+        raise GroomfitError(f"{ckpt}: nothing to resume (no checkpoint yet)")
     folder = out_dir / "pairs"
-    train_paths = build_pairs(folder, "train", per_category, workers, categories)
-    test_paths = build_pairs(folder, "test", test_per_category, workers, categories)
+    if rank == 0:  # one process writes the pairs, the others wait for them
+        build_pairs(folder, "train", per_category, workers, categories)
+        build_pairs(folder, "test", test_per_category, workers, categories)
+    if world > 1:
+        torch.distributed.barrier()
+    train_paths = [p for p, _, _ in pair_paths(folder, "train", per_category, categories)]
+    test_paths = [p for p, _, _ in pair_paths(folder, "test", test_per_category, categories)]
     train = [load_pair(p, cfg.bands) for p in train_paths]
     test = [load_pair(p, cfg.bands) for p in test_paths]
     model = UpsamplerGAN(cfg, loss)
@@ -376,10 +393,12 @@ def train_upsampler(
 
 
 def export_upsampler(model: Upsampler, state: dict, run_dir: str | Path, ship: bool = False,
-                     penetration: dict | None = None) -> dict:  # fmt: skip
+                     penetration: dict | None = None,
+                     categories: list[str] | None = None) -> dict:  # fmt: skip
     """Write ``RUN/model.safetensors`` (the generator, its config and metrics in
     the metadata); ``ship`` copies it to ``prior/weights/upsampler.safetensors``
-    and records it in the manifest. ``penetration``: :func:`penetration_table`."""
+    and records it in the manifest. ``penetration``: :func:`prior.evaluate.upsampler_penetration`;
+    ``categories``: those trained on (default all)."""
     from prior.train.export import write_run_weights
 
     metrics = {"texel_err_mm": float(state["best_val"])}
@@ -396,7 +415,7 @@ def export_upsampler(model: Upsampler, state: dict, run_dir: str | Path, ship: b
         "data": {
             "format": "recipe pairs",
             "version": PAIRS_VERSION,
-            "categories": sorted(RECIPES),
+            "categories": sorted(categories or RECIPES),
         },  # fmt: skip
         "steps": int(state["step"]),
         "minutes": round(state["seconds"] / 60, 1),

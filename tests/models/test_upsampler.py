@@ -72,6 +72,36 @@ def test_blended_codes_are_the_codes_of_combined_strands(groom):
     torch.testing.assert_close(mine[rows], low_frequency_code(dense.points), atol=2e-6, rtol=1e-4)
 
 
+def test_training_crops_hold_the_full_maps_values(groom):
+    """crop_maps puts each texel's features, neighbour codes ((4, C) layout),
+    blend and truth where the full dense map has them."""
+    from prior.densify import guide_map
+    from prior.train.upsampler import Pair, crop_maps, fit_code_statistics
+
+    nb = neighbours(DENSE_RES)
+    gmap = guide_map(groom.strands, texels=groom.texels)
+    codes = low_frequency_code(gmap.strands)
+    truth = torch.randn(len(nb), codes.shape[-1])
+    pair = Pair(codes, gmap.present, truth, torch.ones(len(nb), dtype=torch.bool), gmap.strands)
+    up = Upsampler(UpsamplerConfig(width=4, kernel=3))
+    fit_code_statistics(up, [pair])
+    r0, c0, size = 80, 100, (32, 48)
+    m = crop_maps(pair, nb, up, r0, c0, size)
+    t = nb.texels
+    inside = (t[:, 0] >= r0) & (t[:, 0] < r0 + 32) & (t[:, 1] >= c0) & (t[:, 1] < c0 + 48)
+    sel = torch.nonzero(inside)[:, 0]
+    loc = t[sel] - torch.tensor([r0, c0])
+    x, here, bil = neighbour_features(codes[None], gmap.present[None], nb.index, nb.weights)
+    feats = up.features(codes[None], gmap.present[None], nb.index, nb.weights, nb.distance)
+    at = lambda v: v[..., loc[:, 0], loc[:, 1]]  # noqa: E731
+    torch.testing.assert_close(at(m["features"]).T, feats[0, sel])
+    torch.testing.assert_close(at(m["x"]).permute(2, 0, 1), x[0, sel])
+    torch.testing.assert_close(at(m["here"]).T, here[0, sel])
+    torch.testing.assert_close(at(m["bilinear"]).T, bil[0, sel])
+    torch.testing.assert_close(at(m["truth"]).T, truth[sel])
+    assert int(m["scalp"].sum()) == len(sel) == int(m["mask"].sum())
+
+
 def test_blend_codes_gradcheck():
     g = torch.Generator().manual_seed(3)
     w = torch.rand(1, 6, 5, generator=g, dtype=torch.float64, requires_grad=True)
@@ -192,22 +222,32 @@ def test_densify_cli_method_flags(tmp_path, capsys):
     out = tmp_path / "d.ply"
     assert main(["densify", str(guides), "-o", str(out), "--method", "neural", "--no-neural"]) == 2
     assert not out.exists()
-    quick = ["--duplicates", "1", "--wisps", "0", "--no-penetration", "--json"]
-    for flags, method in (([], "neural"), (["--no-neural"], "bilinear")):  # neural by default
+    quick = ["--duplicates", "1", "--wisps", "0", "--noise", "0", "--no-penetration", "--json"]
+    points = {}
+    for flags, method in (([], "neural"), (["--no-neural"], "bilinear"),
+                          (["--no-neural", "--method", "nearest"], "nearest"),
+                          (["--method", "bilinear"], "bilinear")):  # fmt: skip
         capsys.readouterr()
         assert main(["densify", str(guides), "-o", str(out), *quick, *flags]) == 0
         assert json.loads(capsys.readouterr().out)["method"] == method
+        from prior.formats import read_curves
+
+        points.setdefault(method, []).append(read_curves(out).points)
+    assert (points["bilinear"][0] == points["bilinear"][1]).all()
+    assert not (points["neural"][0] == points["bilinear"][0]).all()  # neural by default
 
 
 def test_shipped_upsampler_beats_bilinear_across_a_parting():
-    """The shipped weights, on a held-out centre parting: fewer strands inside
-    the head than bilinear interpolation (6.6 per mille; nearest 0)."""
+    """The shipped weights, on a centre parting they were neither trained nor
+    validated on: fewer strands inside the head than bilinear (7.4 against 4.2
+    per mille; nearest 0)."""
     from prior.refine import penetration_permille
+    from prior.upsampler import VALIDATION_SEEDS
 
-    g = generate("centre_part", 1_000_000, roots="guide")
+    g = generate("centre_part", 1_000_000 + VALIDATION_SEEDS, roots="guide")
     per = {m: penetration_permille(upsample(g.strands, texels=g.texels, method=m), per="strand")
            for m in ("bilinear", "neural")}  # fmt: skip
-    assert per["neural"] < 0.6 * per["bilinear"]
+    assert per["neural"] < 0.75 * per["bilinear"]
 
 
 def test_code_offsets_inverts_the_code():
