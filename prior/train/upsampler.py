@@ -202,11 +202,11 @@ class UpsamplerGAN(nn.Module):
         gen = blend_codes(flat, x, here, bil).reshape(b, h, wd, -1).permute(0, 3, 1, 2)
         mask = batch["mask"]  # (B, 1, h, w): dense texels with hair in the truth
         n = mask.sum().clamp(min=1.0)
-        fake = self.strand_map(gen, mask)
-        real = self.strand_map(batch["truth"], mask)
         out: dict[str, torch.Tensor] = {}
         total = w.new_zeros(())
         if self.discriminator is not None:
+            fake = self.strand_map(gen, mask)
+            real = self.strand_map(batch["truth"], mask)
             d_fake = self.discriminator(fake.detach())
             d_real = self.discriminator(real)
             out["d"] = ((d_fake - d_real + d_fake**2 + d_real**2) * mask).sum() / n
