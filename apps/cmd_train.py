@@ -94,7 +94,6 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     import torch
 
-    from apps.cli import print_json
     from prior.train.export import export_run
     from prior.train.loop import LoopConfig, distributed
 
@@ -148,13 +147,18 @@ def run(args) -> int:
     info = export_run(
         args.network, model, state, args.output, args.data, ship=args.ship, variant=variant
     )
+    return _report(info, args, f"{state['step']} steps in {state['seconds'] / 60:.1f} min; best")
+
+
+def _report(info: dict, args, summary: str) -> int:
+    """Print the exported run's metadata (``--json``) or a two-line summary."""
+    from apps.cli import print_json
+
     if args.json:
         print_json(info)
     else:
         metrics = ", ".join(f"{k} {v:.3f}" for k, v in info["metrics"].items())
-        print(
-            f"{args.network}: {state['step']} steps in {state['seconds'] / 60:.1f} min; best {metrics}"
-        )
+        print(f"{args.network}: {summary} {metrics}")
         print(f"wrote {info['weights']}")
     return 0
 
@@ -166,25 +170,16 @@ def _strand_vae_of(path):
 
 
 def _run_freq_pca(args) -> int:
-    from apps.cli import print_json
-    from prior import GroomfitError
     from prior.train.freq_pca import train_freq_pca
 
     if args.components < 1 or args.hairstyle_components < 1:
         raise GroomfitError("--components and --hairstyle-components must be >= 1")
     info = train_freq_pca(args.data, args.output, args.components, args.hairstyle_components,
                           seed=args.seed, ship=args.ship)  # fmt: skip
-    if args.json:
-        print_json(info)
-    else:
-        metrics = ", ".join(f"{k} {v:.3f}" for k, v in info["metrics"].items())
-        print(f"freq-pca: fitted in {info['minutes']:.1f} min; {metrics}")
-        print(f"wrote {info['weights']}")
-    return 0
+    return _report(info, args, f"fitted in {info['minutes']:.1f} min;")
 
 
 def _run_upsampler(args) -> int:
-    from apps.cli import print_json
     from prior.evaluate import upsampler_penetration
     from prior.synth import RECIPES
     from prior.train.loop import LoopConfig, distributed
@@ -224,10 +219,4 @@ def _run_upsampler(args) -> int:
     info = export_upsampler(model, state, args.output, ship=args.ship,
                             penetration=upsampler_penetration(model, categories=args.categories),
                             categories=args.categories)  # fmt: skip
-    if args.json:
-        print_json(info)
-    else:
-        metrics = ", ".join(f"{k} {v:.3f}" for k, v in info["metrics"].items())
-        print(f"upsampler: {state['step']} steps in {state['seconds'] / 60:.1f} min; {metrics}")
-        print(f"wrote {info['weights']}")
-    return 0
+    return _report(info, args, f"{state['step']} steps in {state['seconds'] / 60:.1f} min;")
