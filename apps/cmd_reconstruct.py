@@ -35,6 +35,9 @@ def add_fit_flags(p) -> None:
     p.add_argument("--hairstyle-steps", type=int, metavar="N", help="stage 2 steps (preset)")
     p.add_argument("--strand-steps", type=int, metavar="N", help="stage 3 steps (preset)")
     p.add_argument("--candidates", type=int, metavar="K", help="prior samples tried (preset)")
+    p.add_argument("--dense-steps", type=int, metavar="N",
+                   help="stage 5, the dense fit: steps of a smooth displacement of the dense "
+                   "groom fitted to the photos (preset; 0 = off)")  # fmt: skip
     p.add_argument("--export-frame", default="capture", choices=["capture", "head"],
                    help="write grooms in the capture's frame (default) or the template "
                    "head's (metres)")  # fmt: skip
@@ -54,7 +57,7 @@ def add_parser(sub) -> None:
         help="reconstruct the groom of a capture (the full pipeline)",
         description="Fit the groom of CAPTURE (images/, masks/, cameras: COLMAP sparse/0, "
         "transforms.json or cameras.npz): orientation maps, head alignment, hairstyle code, "
-        "per-guide strand codes, densification to ~150K strands, export. Writes to DIR: "
+        "per-guide strand codes, densification to ~150K strands, optional dense fit, export. Writes to DIR: "
         "groom.usd (+ groom.abc with the Alembic extra), guides.usd, groom.data, "
         "codes.safetensors, metrics.json, report.html, and checkpoints/ for --resume.",
     )
@@ -75,7 +78,7 @@ def config_from_args(args):
         "report": not args.no_report, "auto_masks": args.auto_masks,
         "upsample": args.method, "upsample_frame": args.frame, "refine": refine,
     }  # fmt: skip
-    for name in ("hairstyle_steps", "strand_steps", "candidates"):
+    for name in ("hairstyle_steps", "strand_steps", "candidates", "dense_steps"):
         if getattr(args, name) is not None:
             overrides[name] = getattr(args, name)
     return preset_config(args.preset, **overrides)

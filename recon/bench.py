@@ -276,13 +276,16 @@ def method_retrieval(capture_dir: Path, work: Path, seeds_per_category: int = 2)
     return _to_capture(dense, matrix)
 
 
-def _method_fit(mode: str, capture_dir: Path, work: Path, prior: str = "groomgen") -> Curves:
+def _method_fit(
+    mode: str, capture_dir: Path, work: Path, prior: str = "groomgen", **overrides
+) -> Curves:
     """:func:`recon.fit.reconstruct` with the default (``fast``) preset in ``mode``
-    with ``prior``; the groom comes back in the capture frame."""
+    with ``prior`` (and ``overrides`` of the config); the groom comes back in the
+    capture frame."""
     from prior.formats import read_curves
     from recon.fit import preset_config, reconstruct
 
-    cfg = preset_config("fast", mode=mode, prior=prior, report=mode == "full")
+    cfg = preset_config("fast", mode=mode, prior=prior, report=mode == "full", **overrides)
     folder = Path(work) / (mode if prior == "groomgen" else f"{mode}-{prior}")
     result = reconstruct(capture_dir, folder, cfg, overwrite=True, progress=False)
     return read_curves(result.paths["groom_data"])
@@ -305,12 +308,22 @@ def method_full(capture_dir: Path, work: Path) -> Curves:
     return _method_fit("full", capture_dir, work)
 
 
+DENSE_STEPS = 60  # the full-dense method's stage 5 (as --dense-steps 60)
+
+
+def method_full_dense(capture_dir: Path, work: Path) -> Curves:
+    """The full reconstruction with stage 5, the dense fit, on
+    (``groomfit reconstruct --dense-steps 60``)."""
+    return _method_fit("full", capture_dir, work, dense_steps=DENSE_STEPS)
+
+
 METHODS: dict[str, Callable[[Path, Path], Curves]] = {
     "mean": method_mean,
     "retrieval": method_retrieval,
     "points": method_points,
     "hairstyle": method_hairstyle,
     "full": method_full,
+    "full-dense": method_full_dense,
 }
 
 

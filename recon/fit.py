@@ -16,7 +16,11 @@ Stages (SPEC §3.9), each checkpointed in ``OUT/checkpoints/`` so that
    mostly outside the hair masks are marked bald.
 4. ``densify``   -- guides -> ~150K strands (:mod:`prior.densify` upsampling +
    :mod:`prior.refine`); the dense groom is written as ``groom.data``.
-5. ``export``    -- ``groom.usd`` (+ ``groom.abc`` with the Alembic extra),
+5. ``dense_fit`` -- optional (``dense_steps > 0``, full mode): a smooth
+   displacement field over the scalp and along the strands
+   (:mod:`recon.dense_fit`) fitted to the images on sampled dense strands,
+   applied to all of them; ``groom.data`` is then the moved groom.
+6. ``export``    -- ``groom.usd`` (+ ``groom.abc`` with the Alembic extra),
    ``guides.usd``, ``codes.safetensors``, ``metrics.json``, ``report.html``.
 
 The fit runs in the template head frame: the cameras are re-expressed there
@@ -81,7 +85,7 @@ __all__ = [
     "reconstruct",
 ]
 
-STAGES = ("load", "align", "hairstyle", "strands", "densify", "export")
+STAGES = ("load", "align", "hairstyle", "strands", "densify", "dense_fit", "export")
 CHECKPOINT_VERSION = 1
 
 
@@ -123,6 +127,13 @@ class FitConfig:
     # benchmark tables (benchmarks/RESULTS.md, PRIORS.md) were made with
     upsample: str = "bilinear"
     upsample_frame: str = "scalp"  # densify: "scalp" or "global" (prior.densify)
+    # stage 5, the dense fit (recon.dense_fit; full mode only): 0 steps = off
+    dense_steps: int = 0
+    dense_strands: int = 3000  # dense strands sampled per step
+    dense_resolution: tuple[int, int] = (48, 64)  # the displacement field's scalp grid
+    dense_knots: int = 6  # its knots along the strand
+    lr_dense: float = 0.35  # Adam, field in cm; cosine decay to 0 over the steps
+    dense_smooth_weight: float = 0.03  # field_smoothness, per cm²
     auto_masks: bool = False  # estimate missing hair masks (approximate, GrabCut)
     refine: RefineConfig = field(default_factory=RefineConfig)
     export_frame: str = "capture"  # or "head" (template frame, metres)
@@ -144,7 +155,10 @@ class FitConfig:
         if self.upsample not in METHODS or self.upsample_frame not in FRAMES:
             raise GroomfitError(f"upsample must be one of {', '.join(METHODS)} and its frame "
                                 f"one of {', '.join(FRAMES)}")  # fmt: skip
-        for name in ("hairstyle_steps", "strand_steps", "candidates"):
+        res = tuple(self.dense_resolution)
+        if self.dense_strands < 1 or self.dense_knots < 1 or len(res) != 2 or min(res) < 2:
+            raise GroomfitError("dense fit: strands and knots must be >= 1, the grid >= 2 x 2")
+        for name in ("hairstyle_steps", "strand_steps", "candidates", "dense_steps"):
             if getattr(self, name) < 0:
                 raise GroomfitError(f"{name.replace('_', '-')} must be >= 0")
         if self.max_image_size < 32:
@@ -175,6 +189,7 @@ class FitConfig:
 
     def to_dict(self) -> dict:
         d = asdict(self)
+        d["dense_resolution"] = list(d["dense_resolution"])  # as JSON gives it back
         d["refine"] = {k: (list(v) if isinstance(v, tuple) else v) for k, v in d["refine"].items()}
         return d
 
@@ -187,6 +202,7 @@ PRESETS: dict[str, dict] = {
         "strand_steps": 250,
         "point_stride": 2,
         "coverage_pixels": 2000,
+        "dense_steps": 60,
     },
 }
 
@@ -307,16 +323,17 @@ class Objective:
             terms["orientation"] = 0.5 + 0.0 * uv.sum()
         return terms
 
-    def __call__(self, strands: torch.Tensor, present: torch.Tensor):
+    def __call__(self, strands: torch.Tensor, present: torch.Tensor, interpolate: bool = True):
         """``strands (T, 100, 3)`` template frame, ``present (T,)`` bool ->
         ``(total, terms)``: the scalar loss and a dict of floats (per-term means
-        over views, ``view_losses``, ``view_weights``)."""
+        over views, ``view_losses``, ``view_weights``). ``interpolate=False``
+        scores the strands alone (dense strands, which need no upsampling)."""
         cfg = self.cfg
         pts = strands[present][:, self.index]
         if len(pts) == 0:
             raise GroomfitError("no guide strand left to fit (everything bald)")
         seen = pts
-        if cfg.interpolate:
+        if cfg.interpolate and interpolate:
             key = present.cpu().numpy().tobytes()
             if self._interp is None or self._interp[0] != key:
                 res = (24 * cfg.interpolate, 32 * cfg.interpolate)
@@ -578,17 +595,22 @@ def _view_maps(views, orientations, alignment, head, cfg: FitConfig, device) -> 
 def _optimise(
     name: str,
     param: torch.Tensor,
-    loss_fn: Callable[[torch.Tensor], tuple[torch.Tensor, dict]],
+    loss_fn: Callable[[torch.Tensor, int], tuple[torch.Tensor, dict]],
     steps: int,
     lr: float,
     ckpt: _Checkpoints,
     state: dict,
     progress: bool,
     on_step: Callable[[str, int], None] | None,
+    decay: bool = False,
 ) -> torch.Tensor:
-    """Adam on ``param`` for ``steps`` steps, checkpointing every
+    """Adam on ``param`` for ``steps`` steps (``loss_fn(param, step)``), checkpointing every
     ``checkpoint_every`` steps into ``ckpt`` (``name``); resumes from there.
-    A non-finite loss or parameter reverts the step and halves the learning rate."""
+    A non-finite loss or parameter reverts the step and halves the learning rate.
+    ``decay``: the learning rate follows a cosine from ``lr`` to 0 over the steps
+    (stochastic losses: the last steps average the noise out rather than add it)."""
+    import math
+
     from tqdm import tqdm
 
     every = state["config"]["checkpoint_every"]
@@ -606,13 +628,16 @@ def _optimise(
             group["lr"] = float(saved["lr"].item())
         del hist[start:]
     bad = 0
+    base = opt.param_groups[0]["lr"]  # halved on a non-finite step; the schedule scales it
     bar = tqdm(total=steps, initial=start, desc=name, unit="step", disable=not progress)
     for step in range(start, steps):
         if on_step is not None:
             on_step(name, step)
+        for group in opt.param_groups:
+            group["lr"] = base * (0.5 * (1.0 + math.cos(math.pi * step / steps)) if decay else 1.0)
         last = param.detach().clone()
         opt.zero_grad(set_to_none=True)
-        loss, _ = loss_fn(param)
+        loss, _ = loss_fn(param, step)
         ok = bool(torch.isfinite(loss))
         if ok:
             loss.backward()
@@ -624,8 +649,7 @@ def _optimise(
             bad += 1
             with torch.no_grad():
                 param.copy_(last)
-            for group in opt.param_groups:
-                group["lr"] *= 0.5
+            base *= 0.5
             if bad > 5:
                 raise GroomfitError(
                     f"stage {name}: the loss keeps turning NaN/inf; check the capture"
@@ -637,7 +661,7 @@ def _optimise(
             tensors = {
                 "param": param,
                 "step": torch.tensor([step + 1]),
-                "lr": torch.tensor([opt.param_groups[0]["lr"]], dtype=torch.float64),
+                "lr": torch.tensor([base], dtype=torch.float64),
             }
             ckpt.save_tensors(name, {**tensors, **_adam_tensors(opt, param)})
             state["stage"], state["step"] = name, step + 1
@@ -820,7 +844,7 @@ def _reconstruct(
         with torch.no_grad():
             anchor_h = prior.decode_hairstyle(u0).strands[0]
 
-        def h_loss(u):
+        def h_loss(u, step):
             g = prior.decode_hairstyle(u)
             total, terms = objective(g.strands[0], g.present[0])
             reg = prior.hairstyle_regulariser(u) + cfg.anchor_weight * _drift(
@@ -853,7 +877,7 @@ def _reconstruct(
         latents, anchor_z = prior.initial_strands().to(device), None
     if cfg.mode == "full":
 
-        def z_loss(z):
+        def z_loss(z, step):
             strands = prior.decode_strands(z[None])[0]
             total, terms = objective(strands, present)
             if anchor_z is not None:
@@ -894,25 +918,52 @@ def _reconstruct(
         )
     guides_np = guides[present].cpu().numpy()
 
-    # (4) densify
+    # (4) densify, (5) dense fit. With the dense fit on, stage 4 keeps its groom
+    # in checkpoints/densified.safetensors and stage 5 writes groom.data.
+    from prior.formats import read_curves
+
     t0 = time.perf_counter()
     dense_path = out / "groom.data"
-    if "densify" in state["done"] and dense_path.is_file():
-        from prior.formats import read_curves
-
+    fit_dense = cfg.mode == "full" and cfg.dense_steps > 0
+    last = "dense_fit" if fit_dense else "densify"
+    dense_out, densified = None, None
+    if last in state["done"] and dense_path.is_file():
         dense_out = read_curves(dense_path).points.reshape(-1, 100, 3)
-    else:
+    elif fit_dense and "densify" in state["done"]:
+        saved = ckpt.load_tensors("densified")
+        if saved is not None:
+            densified = saved["points"], saved["root_uv"]
+    if dense_out is None and densified is None:
         _log(progress, f"[densify] {int(present.sum())} guides ({cfg.upsample})")
         dense, report = prior.densify(
             guides.cpu(), present.cpu(), method=cfg.upsample, frame=cfg.upsample_frame,
             refine=cfg.refine,
             progress=lambda s, sec, n: _log(progress, f"[densify] {s}: {n} strands, {sec:.1f} s"),
         )  # fmt: skip
-        dense_out = _to_output(dense.points.numpy(), alignment, cfg.export_frame)
-        write_curves(dense_path, _curves(dense_out.astype(np.float32)))
+        if fit_dense:
+            from recon.dense_fit import root_uv_of
+
+            uv = dense.root_uv if dense.root_uv is not None else root_uv_of(dense.points, head)
+            densified = dense.points.float().cpu(), uv.float().cpu()
+            ckpt.save_tensors("densified", {"points": densified[0], "root_uv": densified[1]})
+        else:
+            dense_out = _to_output(dense.points.numpy(), alignment, cfg.export_frame)
+            write_curves(dense_path, _curves(dense_out.astype(np.float32)))
         finish("densify", t0, densify={k: v for k, v in report.items() if k not in ("config",)})
 
-    # (5) export + report
+    t0 = time.perf_counter()
+    if densified is not None:
+        moved, summary = _dense_fit(
+            *densified, objective, cfg, head, ckpt, state, progress, on_step
+        )
+        dense_out = _to_output(moved, alignment, cfg.export_frame)
+        write_curves(dense_path, _curves(dense_out.astype(np.float32)))
+        finish("dense_fit", t0, dense_fit=summary)
+        (ckpt.dir / "densified.safetensors").unlink(missing_ok=True)  # 185 MB, done with
+    elif "dense_fit" not in state["done"]:
+        finish("dense_fit", t0, dense_fit=None)
+
+    # (6) export + report
     t0 = time.perf_counter()
     from prior.formats import alembic
     from prior.model import save_codes
@@ -951,6 +1002,85 @@ def _reconstruct(
     return FitResult(out, paths, metrics, len(dense_out))
 
 
+def _dense_fit(points, root_uv, objective, cfg, head, ckpt, state, progress, on_step):
+    """Stage 5: fit a :mod:`recon.dense_fit` displacement field to the images.
+
+    Each step scores ``cfg.dense_strands`` dense strands (drawn anew per step,
+    seeded by the step so a resumed run draws the same ones) with the stage-3
+    image and penetration terms plus the trust region and the field's
+    smoothness. Then every strand moves and Appendix C's penetration
+    correction runs again (when the refinement config has it on).
+
+    Args:
+        points: ``(N, 100, 3)`` the densified groom, template frame, metres.
+        root_uv: ``(N, 2)`` its roots' scalp UV.
+
+    Returns:
+        ``(M, 100, 3)`` numpy, the moved groom (M <= N: strands that still
+        penetrate are removed), and a summary for metrics.json.
+    """
+    from prior.refine import correct_penetration
+    from recon.dense_fit import displace, displacement_drift, field_smoothness, zero_field
+
+    device = objective.scale.device
+    n = len(points)
+    m = min(cfg.dense_strands, n)
+    every = torch.ones(m, dtype=torch.bool, device=device)
+
+    def sample(step: int) -> torch.Tensor:
+        g = torch.Generator().manual_seed(cfg.seed * 1_000_003 + step)
+        return torch.randperm(n, generator=g)[:m].sort().values
+
+    def dense_loss(field, step):
+        idx = sample(step)
+        base, uv = points[idx].to(device), root_uv[idx].to(device)
+        moved = displace(base, uv, field * 0.01)  # the field is in cm
+        total, terms = objective(moved, every, interpolate=False)
+        reg = cfg.anchor_weight * displacement_drift(moved, base)
+        return total + reg + cfg.dense_smooth_weight * field_smoothness(field), terms
+
+    with torch.no_grad():
+        before = float(dense_loss(zero_field(cfg.dense_knots, tuple(cfg.dense_resolution),
+                                             device=device), -1)[0])  # fmt: skip
+    field = _optimise(
+        "dense_fit",
+        zero_field(cfg.dense_knots, tuple(cfg.dense_resolution), device=device),
+        dense_loss,
+        cfg.dense_steps,
+        cfg.lr_dense,
+        ckpt,
+        state,
+        progress,
+        on_step,
+        decay=True,
+    )
+    with torch.no_grad():
+        after = float(dense_loss(field, -1)[0])
+        cpu_field = field.cpu() * 0.01
+        moved = torch.cat([
+            displace(points[i : i + 20000], root_uv[i : i + 20000], cpu_field)
+            for i in range(0, n, 20000)
+        ])  # fmt: skip
+        shift = (moved - points).norm(dim=-1)
+    summary = {
+        "steps": cfg.dense_steps,
+        "strands_per_step": m,
+        "loss_before": round(before, 5),  # the same held-out draw (step -1) before and after
+        "loss_after": round(after, 5),
+        "mean_displacement_mm": round(float(shift.mean()) * 1000, 3),
+        "max_displacement_mm": round(float(shift.max()) * 1000, 3),
+        "removed_penetrating": 0,
+        "bent": 0,
+    }
+    if cfg.refine.penetration:
+        moved, keep, pen = correct_penetration(moved, head)
+        moved = moved[keep]
+        summary["removed_penetrating"], summary["bent"] = pen["removed"], pen["bent"]
+    _log(progress, f"[dense_fit] loss {before:.4f} -> {after:.4f}, "
+                   f"mean shift {summary['mean_displacement_mm']:.2f} mm")  # fmt: skip
+    return moved.numpy(), summary
+
+
 @torch.no_grad()
 def _outside_fraction(guides: torch.Tensor, objective: Objective) -> torch.Tensor:
     """``(T,)`` fraction of each guide's unoccluded samples (over all views)
@@ -984,6 +1114,7 @@ def _metrics(state: dict, cfg: FitConfig, strands: int, guides: int, alignment) 
         "hairstyle_candidates": state.get("hairstyle_candidates"),
         "final_terms": state.get("final_terms"),
         "densify": state.get("densify"),
+        "dense_fit": state.get("dense_fit"),
         "history": state["history"],
     }
 

@@ -156,7 +156,7 @@ def test_optimise_survives_a_nan_step_and_gives_up_on_persistent_nans(tmp_path):
     ckpt = _Checkpoints(tmp_path)
     calls = {"n": 0}
 
-    def sometimes_nan(p):
+    def sometimes_nan(p, step):
         calls["n"] += 1
         loss = (p - 3.0).square().sum()
         return (loss * float("nan") if calls["n"] == 2 else loss), {}
@@ -166,7 +166,7 @@ def test_optimise_survives_a_nan_step_and_gives_up_on_persistent_nans(tmp_path):
     assert torch.isfinite(p).all() and float((p - 3).abs().max()) < 0.5
     state = {"config": {"checkpoint_every": 5}, "history": {}}
     with pytest.raises(GroomfitError, match="NaN"):
-        _optimise("y", torch.zeros(2), lambda p: (p.sum() * float("nan"), {}), 20, 0.1, ckpt,
+        _optimise("y", torch.zeros(2), lambda p, step: (p.sum() * float("nan"), {}), 20, 0.1, ckpt,
                   state, False, None)  # fmt: skip
 
 

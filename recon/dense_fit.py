@@ -1,0 +1,114 @@
+"""Dense refinement (reconstruction stage 5): a smooth displacement of the
+densified groom, fitted to the photos.
+
+Stage 3 fits ~320 guides, 1-3 cm apart on the scalp; the densification then
+fills the gaps with interpolated strands that no image has seen. The dense
+fit corrects them with a displacement field over the scalp map and along the
+strand, so that neighbouring strands move together (wisps, noise and the
+strands' shapes survive) while the field is fine enough (default 48 x 64
+texels, twice the guide map) to move a gap-filling strand on its own:
+
+* ``field (K, 3, H, W)``: ``K`` knots along the strand (knot ``k`` at
+  point index ``k * (L - 1) / K``, ``k = 1..K``; the root is knot 0 and
+  never moves), ``3`` template-frame axes, metres, on a scalp UV grid.
+* :func:`displace`: each strand reads the field bilinearly at its root UV
+  and linearly between knots along its points. Linear in the field.
+* :func:`field_smoothness`: the mean squared difference between
+  neighbouring texels and neighbouring knots (the root's zero included).
+
+:func:`recon.fit.reconstruct` samples a few thousand dense strands per step,
+scores them with the same image and penetration terms as stage 3, and adds
+a trust region on the displacement (:func:`displacement_drift`) and the
+smoothness; at the end the field moves every strand and Appendix C's
+penetration correction runs again.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch.nn import functional as F
+
+__all__ = ["displace", "field_smoothness", "displacement_drift", "root_uv_of", "zero_field"]
+
+
+def zero_field(knots: int, resolution: tuple[int, int], dtype=torch.float32, device=None):
+    """A ``(knots, 3, H, W)`` field of zeros (no displacement)."""
+    if knots < 1 or min(resolution) < 2:
+        raise ValueError(f"need >= 1 knot and a >= 2 x 2 grid, got {knots}, {resolution}")
+    return torch.zeros(knots, 3, *resolution, dtype=dtype, device=device)
+
+
+def _check(points: torch.Tensor, root_uv: torch.Tensor, field: torch.Tensor) -> None:
+    if points.ndim != 3 or points.shape[-1] != 3 or points.shape[1] < 2:
+        raise ValueError(f"points must be (N, L >= 2, 3), got {tuple(points.shape)}")
+    if root_uv.shape != (points.shape[0], 2):
+        raise ValueError(f"root_uv must be ({points.shape[0]}, 2), got {tuple(root_uv.shape)}")
+    if field.ndim != 4 or field.shape[1] != 3:
+        raise ValueError(f"field must be (K, 3, H, W), got {tuple(field.shape)}")
+
+
+def knot_weights(length: int, knots: int, dtype=torch.float32, device=None) -> torch.Tensor:
+    """``(L, K)``: the linear (hat-function) weight of knot ``k = 1..K`` at each
+    of ``L`` points; point 0 (the root) has all-zero weights, the tip is knot K."""
+    t = torch.linspace(0.0, float(knots), length, dtype=dtype, device=device)
+    k = torch.arange(1, knots + 1, dtype=dtype, device=device)
+    return (1.0 - (t[:, None] - k[None]).abs()).clamp(min=0.0)
+
+
+def displace(points: torch.Tensor, root_uv: torch.Tensor, field: torch.Tensor) -> torch.Tensor:
+    """Move strands by the field.
+
+    Args:
+        points: ``(N, L, 3)`` strands, metres, point 0 the root.
+        root_uv: ``(N, 2)`` scalp UV of each root in [0, 1] (column, row
+            fraction, :class:`prior.strands.Strands` convention).
+        field: ``(K, 3, H, W)`` knot displacements, metres; texel ``(0, 0)``
+            sits at UV ``(0, 0)``, texel ``(H-1, W-1)`` at ``(1, 1)``.
+
+    Returns:
+        ``(N, L, 3)`` displaced strands (roots unchanged), differentiable in
+        ``field`` (and ``points``).
+    """
+    _check(points, root_uv, field)
+    k, _, h, w = field.shape
+    grid = (2.0 * root_uv.to(field.dtype) - 1.0).reshape(1, 1, -1, 2)
+    at_roots = F.grid_sample(
+        field.reshape(1, k * 3, h, w), grid, mode="bilinear", padding_mode="border",
+        align_corners=True,
+    )[0, :, 0]  # fmt: skip
+    knots = at_roots.reshape(k, 3, -1).permute(2, 0, 1)  # (N, K, 3)
+    wts = knot_weights(points.shape[1], k, field.dtype, field.device)
+    return points + torch.einsum("lk,nkc->nlc", wts, knots).to(points.dtype)
+
+
+def field_smoothness(field: torch.Tensor) -> torch.Tensor:
+    """Mean squared difference (field units²) between neighbouring texels
+    (rows and columns) plus that between successive knots, the root's zero
+    displacement counted as knot 0."""
+    if field.ndim != 4 or field.shape[1] != 3:
+        raise ValueError(f"field must be (K, 3, H, W), got {tuple(field.shape)}")
+    rows = (field[:, :, 1:] - field[:, :, :-1]).square().sum(1).mean()
+    cols = (field[:, :, :, 1:] - field[:, :, :, :-1]).square().sum(1).mean()
+    chain = torch.cat([torch.zeros_like(field[:1]), field])
+    along = (chain[1:] - chain[:-1]).square().sum(1).mean()
+    return rows + cols + along
+
+
+def displacement_drift(moved: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """Mean squared displacement in cm² of ``moved`` from ``points`` (both
+    ``(N, L, 3)`` metres): the trust region, in the units of stage 3's."""
+    return ((moved - points) * 100.0).square().sum(-1).mean()
+
+
+def root_uv_of(points: torch.Tensor, head=None) -> torch.Tensor:
+    """``(N, 2)`` scalp UV of the nearest dense scalp texel to each root of
+    ``points (N, L, 3)`` (template frame): for a groom that lost its UVs."""
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    from prior.head import DENSE_RES, template_head
+
+    scalp = (head or template_head()).scalp(DENSE_RES)
+    roots = points[:, 0].detach().cpu().double().numpy()
+    _, idx = cKDTree(scalp.positions[scalp.mask]).query(roots)
+    return torch.from_numpy(np.asarray(scalp.uv[scalp.mask][idx], dtype=np.float32))
