@@ -60,6 +60,9 @@ def add_parser(sub) -> None:
     p.add_argument("--rec-weight", type=float, default=0.1,
                    help="upsampler: weight of the L1 term to the true dense strands "
                    "(0 = the paper's pure GAN)")  # fmt: skip
+    p.add_argument("--pen-weight", type=float, default=1.0,
+                   help="upsampler: weight of the mean depth (mm) of generated strands inside "
+                   "the head (0 = off)")  # fmt: skip
     p.add_argument("--categories", nargs="+", metavar="NAME",
                    help="upsampler: train (and evaluate) on these recipe categories only")  # fmt: skip
     p.add_argument("--workers", type=int, default=1,
@@ -201,9 +204,12 @@ def _run_upsampler(args) -> int:
     cfg.validate()
     if args.batch is not None and args.batch < 1:
         raise GroomfitError(f"--batch must be >= 1, not {args.batch}")
-    loss = UpsamplerLossConfig(gan_weight=args.gan_weight, rec_weight=args.rec_weight)
+    loss = UpsamplerLossConfig(gan_weight=args.gan_weight, rec_weight=args.rec_weight,
+                               pen_weight=args.pen_weight)  # fmt: skip
     if loss.gan_weight < 0 or loss.rec_weight < 0 or loss.gan_weight + loss.rec_weight == 0:
         raise GroomfitError("--gan-weight and --rec-weight must be >= 0, not both 0")
+    if loss.pen_weight < 0:
+        raise GroomfitError(f"--pen-weight must be >= 0, not {loss.pen_weight}")
     loop = LoopConfig(lr=1e-4 if args.lr is None else args.lr, max_steps=args.max_steps,
                       max_minutes=args.max_minutes, eval_every=args.eval_every,
                       plateau_patience=10**9 if args.patience is None else args.patience,

@@ -31,9 +31,13 @@ step together on one Adam (the generator's term reads the discriminator
 through detached parameters, so each network only follows its own loss; the
 shared loop clips their gradients together), at a fixed learning rate (the
 paper's 1e-4 by default; the shipped run used 5e-4). Training runs on random
-crops, in the global frame (plain root-relative displacements; densify then
-applies the weights in its scalp frame) and with zero padding at the crop
-borders that the full map does not have: two known mismatches.
+crops in densification's scalp frame (each neighbour's code turned from its
+guide's scalp normal to the dense texel's, as :func:`prior.densify.upsample`
+turns the strands), with zero padding at the crop borders that the full map
+does not have (a known mismatch). ``pen_weight`` adds the mean depth (mm)
+inside the head of the generated strands' points (the low-frequency strands,
+grown from the dense roots; head SDF), so that the weights learn to avoid
+the blends that cut into the head (paper Table 4's penetration rate).
 """
 
 from __future__ import annotations
@@ -51,8 +55,10 @@ from torch.nn import functional as F
 from tqdm import tqdm
 
 from prior import GroomfitError
-from prior.densify import neighbours
+from prior.densify import ROOT_OFFSET, _minimal_rotations, neighbours
+from prior.freq_code import NUM_SEGMENTS
 from prior.head import DENSE_RES, GUIDE_RES, template_head
+from prior.refine import CLEARANCE
 from prior.synth import RECIPES, generate
 from prior.synth.dataset import split_seeds
 from prior.train.loop import LoopConfig, distributed, load_best, run_loop, save_weights, step_seed
@@ -173,6 +179,7 @@ class UpsamplerLossConfig:
         0.1  # x the mean point distance (mm) to the true dense strands (0 = the paper's pure GAN)
     )
     rec_smooth: int = 3  # the L1 compares with the truth averaged over k x k texels (1 = raw)
+    pen_weight: float = 1.0  # x the mean depth (mm) of the generated strands' points in the head
 
 
 class UpsamplerGAN(nn.Module):
@@ -185,6 +192,11 @@ class UpsamplerGAN(nn.Module):
         # only with an adversarial term: DDP wants every parameter to get a gradient
         self.discriminator = Discriminator(cfg) if loss.gan_weight > 0 else None
         self.loss = loss
+
+    def _sdf(self):
+        if not hasattr(self, "_head_sdf"):  # not a buffer: no part of the weights
+            self._head_sdf = template_head().sdf
+        return self._head_sdf
 
     def strand_map(self, codes: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """``(B, C, h, w)`` metres + ``(B, 1, h, w)`` mask -> the discriminator's input."""
@@ -231,8 +243,24 @@ class UpsamplerGAN(nn.Module):
         out["rec"] = (dist[:, None] * mask).sum() / n
         if self.loss.rec_weight > 0:
             total = total + self.loss.rec_weight * out["rec"]
+        if self.loss.pen_weight > 0:
+            out["pen"] = penetration_mm(gen, batch["roots"], mask, self._sdf())
+            total = total + self.loss.pen_weight * out["pen"]
         out["total"] = total
         return out
+
+
+def penetration_mm(codes: torch.Tensor, roots: torch.Tensor, mask: torch.Tensor, sdf,
+                   stride: int = 3) -> torch.Tensor:  # fmt: skip
+    """Mean depth (mm) inside the head of the strands of low-frequency ``codes
+    (B, C, h, w)`` grown from ``roots (B, 3, h, w)`` (metres), over every
+    ``stride``-th point and the texels of ``mask (B, 1, h, w)``; 0 outside.
+    Differentiable in the codes (the SDF grid is trilinear)."""
+    pts = code_offsets(codes.permute(0, 2, 3, 1))[..., 1::stride, :]  # (B, h, w, P, 3)
+    pts = pts + roots.permute(0, 2, 3, 1)[..., None, :]
+    depth = (CLEARANCE - sdf(pts.reshape(-1, 3))).clamp(min=0.0).reshape(pts.shape[:-1])
+    m = mask[:, 0]
+    return (depth.mean(-1) * m).sum() * 1000.0 / m.sum().clamp(min=1.0)
 
 
 def _scatter(values: torch.Tensor, texels: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
@@ -253,11 +281,13 @@ def crop_maps(pair: Pair, nb, model: Upsampler, r0: int, c0: int,
     sel = torch.nonzero(inside)[:, 0]
     local = t[sel] - torch.tensor([r0, c0])
     codes, present = pair.codes[None], pair.present[None]
-    x, here, bil = neighbour_features(codes, present, nb.index[sel], nb.weights[sel])
+    x, here, bil = scalp_frame_neighbours(pair, nb, sel)
     feats = model.features(codes, present, nb.index[sel], nb.weights[sel], nb.distance[sel])
     n = len(sel)
+    roots = nb.roots[sel] + ROOT_OFFSET * nb.normals[sel]
     return {
         "features": _scatter(feats[0], local, size),
+        "roots": _scatter(roots, local, size),
         "x": _scatter(x[0].reshape(n, -1), local, size).reshape(4, -1, *size),
         "here": _scatter(here[0], local, size),
         "bilinear": _scatter(bil[0], local, size),
@@ -265,6 +295,23 @@ def crop_maps(pair: Pair, nb, model: Upsampler, r0: int, c0: int,
         "mask": _scatter(pair.truth_present[sel, None].float(), local, size),
         "scalp": _scatter(torch.ones(n, 1), local, size),
     }
+
+
+def scalp_frame_neighbours(pair: Pair, nb, sel: torch.Tensor):
+    """:func:`prior.upsampler.neighbour_features` of the dense texels ``sel`` with
+    each neighbour's code turned as densification turns its strand (scalp
+    frame: the minimal rotation of the guide's scalp normal onto the dense
+    texel's; the codes are linear per axis, so the rotation acts on their xyz)."""
+    x, here, _ = neighbour_features(pair.codes[None], pair.present[None], nb.index[sel],
+                                    nb.weights[sel])  # fmt: skip
+    idx = nb.index[sel].clamp(min=0)
+    rot = _minimal_rotations(nb.guide_normals[idx], nb.normals[sel][:, None])  # (n, 4, 3, 3)
+    c = x.shape[-1]
+    xs = x.reshape(1, len(sel), 4, NUM_SEGMENTS, 3, c // (NUM_SEGMENTS * 3))
+    x = torch.einsum("dkij,bdksjf->bdksif", rot, xs).reshape(1, len(sel), 4, c)
+    bil = nb.weights[sel] * here[0]
+    bil = bil / bil.sum(-1, keepdim=True).clamp(min=1e-12)
+    return x, here, torch.einsum("dk,bdkc->bdc", bil, x)
 
 
 def disagreement(pair: Pair, nb) -> torch.Tensor:
@@ -317,7 +364,7 @@ def texel_error_mm(model: Upsampler, pair: Pair, method: str = "neural") -> floa
     nb = neighbours(DENSE_RES)
     w = model.weight_map(pair.guides, pair.present) if method == "neural" else \
         method_weights(method)  # fmt: skip
-    x, here, bil = neighbour_features(pair.codes[None], pair.present[None], nb.index, nb.weights)
+    x, here, bil = scalp_frame_neighbours(pair, nb, torch.arange(len(nb)))
     gen = blend_codes(nb.gather(w[None]), x, here, bil)[0]
     keep = pair.truth_present & here[0].any(-1)
     return float(code_offsets(gen[keep] - pair.truth[keep]).norm(dim=-1).mean() * 1000.0)
@@ -387,7 +434,7 @@ def train_upsampler(
               "test_per_category": test_per_category, "pairs_version": PAIRS_VERSION,
               "categories": categories or list(RECIPES)}  # fmt: skip
     state = run_loop(model, step, evaluate, out_dir, loop, "upsampler", config, resume,
-                     plot_keys=("total", "d", "adv", "rec", "reg", "val"))  # fmt: skip
+                     plot_keys=("total", "d", "adv", "rec", "reg", "pen", "val"))  # fmt: skip
     load_best(model, out_dir)
     return model.generator.eval(), state
 

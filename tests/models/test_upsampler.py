@@ -72,11 +72,54 @@ def test_blended_codes_are_the_codes_of_combined_strands(groom):
     torch.testing.assert_close(mine[rows], low_frequency_code(dense.points), atol=2e-6, rtol=1e-4)
 
 
+def test_scalp_frame_codes_are_the_codes_of_densified_strands(groom):
+    """Training blends the neighbours turned into the scalp frame: the codes it
+    makes equal those of prior.densify.combine's strands in that frame."""
+    from prior.densify import guide_map
+    from prior.train.upsampler import Pair, scalp_frame_neighbours
+
+    nb = neighbours(DENSE_RES)
+    gmap = guide_map(groom.strands, texels=groom.texels)
+    codes = low_frequency_code(gmap.strands)
+    pair = Pair(codes, gmap.present, codes[:0], torch.zeros(0, dtype=torch.bool), gmap.strands)
+    w = torch.rand(5, *DENSE_RES, generator=torch.Generator().manual_seed(1)) * 0.5
+    dense = combine(w, groom.strands, texels=groom.texels, frame="scalp")
+    x, here, bil = scalp_frame_neighbours(pair, nb, torch.arange(len(nb)))
+    mine = blend_codes(nb.gather(w[None]), x, here, bil)[0]
+    lookup = {tuple(t): i for i, t in enumerate(nb.uv.numpy().round(6).tolist())}
+    rows = [lookup[tuple(t)] for t in dense.root_uv.numpy().round(6).tolist()]
+    torch.testing.assert_close(mine[rows], low_frequency_code(dense.points), atol=2e-6, rtol=1e-4)
+    glob = combine(w, groom.strands, texels=groom.texels, frame="global")
+    assert (low_frequency_code(glob.points) - mine[rows]).abs().max() > 1e-3  # frames differ
+
+
+def test_penetration_term_measures_depth_inside_the_head():
+    from prior.head import template_head
+    from prior.train.upsampler import penetration_mm
+
+    head = template_head()
+    scalp = head.scalp(DENSE_RES)
+    roots = torch.from_numpy(scalp.positions[scalp.mask][:6]).float()
+    normals = torch.from_numpy(scalp.normals[scalp.mask][:6]).float()
+    t = torch.linspace(0, 0.05, 100)[None, :, None]
+    inward = low_frequency_code(roots[:, None] - t * normals[:, None], bands=8)
+    outward = low_frequency_code(roots[:, None] + t * normals[:, None], bands=8)
+    as_map = lambda c: c.T.reshape(1, -1, 2, 3)  # noqa: E731  (6 texels as a 2 x 3 map)
+    r, m = roots.T.reshape(1, 3, 2, 3), torch.ones(1, 1, 2, 3)
+    deep = penetration_mm(as_map(inward), r, m, head.sdf)
+    assert 5.0 < float(deep) < 30.0  # points 0..5 cm along the inward normal: mean depth mm
+    assert float(penetration_mm(as_map(outward), r, m, head.sdf)) == 0.0
+    assert float(penetration_mm(as_map(inward), r, torch.zeros(1, 1, 2, 3), head.sdf)) == 0.0
+    c = as_map(inward).clone().requires_grad_(True)
+    penetration_mm(c, r, m, head.sdf).backward()
+    assert c.grad is not None and c.grad.abs().max() > 0
+
+
 def test_training_crops_hold_the_full_maps_values(groom):
     """crop_maps puts each texel's features, neighbour codes ((4, C) layout),
     blend and truth where the full dense map has them."""
     from prior.densify import guide_map
-    from prior.train.upsampler import Pair, crop_maps, fit_code_statistics
+    from prior.train.upsampler import Pair, crop_maps, fit_code_statistics, scalp_frame_neighbours
 
     nb = neighbours(DENSE_RES)
     gmap = guide_map(groom.strands, texels=groom.texels)
@@ -91,10 +134,11 @@ def test_training_crops_hold_the_full_maps_values(groom):
     inside = (t[:, 0] >= r0) & (t[:, 0] < r0 + 32) & (t[:, 1] >= c0) & (t[:, 1] < c0 + 48)
     sel = torch.nonzero(inside)[:, 0]
     loc = t[sel] - torch.tensor([r0, c0])
-    x, here, bil = neighbour_features(codes[None], gmap.present[None], nb.index, nb.weights)
+    x, here, bil = scalp_frame_neighbours(pair, nb, torch.arange(len(nb)))
     feats = up.features(codes[None], gmap.present[None], nb.index, nb.weights, nb.distance)
     at = lambda v: v[..., loc[:, 0], loc[:, 1]]  # noqa: E731
     torch.testing.assert_close(at(m["features"]).T, feats[0, sel])
+    torch.testing.assert_close(at(m["roots"]).T, nb.roots[sel] + 2e-4 * nb.normals[sel])
     torch.testing.assert_close(at(m["x"]).permute(2, 0, 1), x[0, sel])
     torch.testing.assert_close(at(m["here"]).T, here[0, sel])
     torch.testing.assert_close(at(m["bilinear"]).T, bil[0, sel])
@@ -164,8 +208,10 @@ def test_generator_and_discriminator_follow_only_their_own_losses():
         "truth": torch.randn(b, c, h, w) * 1e-3,
         "mask": torch.ones(b, 1, h, w),
         "scalp": torch.ones(b, 1, h, w),
+        "roots": torch.full((b, 3, h, w), 0.02) + torch.tensor([0.0, 0.3, 0.0])[:, None, None],
     }
     losses = m(batch)
+    assert "pen" in losses  # (roots above the head: nothing inside)
     losses["adv"].backward(retain_graph=True)
     assert all(p.grad is None or p.grad.abs().max() == 0 for p in m.discriminator.parameters())
     assert any(p.grad is not None and p.grad.abs().max() > 0 for p in m.generator.parameters())
@@ -199,6 +245,7 @@ def test_train_cli_refuses_bad_arguments(tmp_path):
     assert main([*base, "--data", str(tmp_path)]) == 2
     assert main([*base, "--categories", "nonsense"]) == 2
     assert main([*base, "--gan-weight", "0", "--rec-weight", "0"]) == 2
+    assert main([*base, "--pen-weight", "-1"]) == 2
     assert main(["train", "strand-vae", "-o", str(tmp_path / "y")]) == 2  # needs --data
     assert not (tmp_path / "x").exists()
 
