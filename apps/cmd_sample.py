@@ -10,7 +10,8 @@ from apps.cmd_densify import add_refine_flags
 
 def add_parser(sub) -> None:
     p = sub.add_parser("sample", help="sample a groom from the prior",
-                       description="Draw a hairstyle code from N(0, I) with --seed and decode its guide strands.")  # fmt: skip
+                       description="Draw a hairstyle code with --seed and decode its guide strands, bent "
+                       "out of the head by the penetration correction of paper App. C (--no-penetration: as decoded).")  # fmt: skip
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--codes", type=Path, metavar="FILE",
                    help="decode the fitted codes.safetensors of `groomfit reconstruct` instead of "
@@ -42,13 +43,18 @@ def add_parser(sub) -> None:
         "--format", default="usda", help="file extension of the written grooms (default usda)"
     )
     q.add_argument("--weights", type=Path)
+    q.add_argument("--no-penetration", action="store_true",
+                   help="write the decoded guides as they are, without bending them out of the head")  # fmt: skip
     q.set_defaults(run=run_interpolate)
 
 
-def _write(prior, h, path: Path, units: str = "m") -> int:
+def _write(prior, h, path: Path, units: str = "m", penetration: bool = True) -> int:
     from prior.formats import write_curves
 
-    groom = prior.decode(h).groom(0)
+    guides = prior.decode(h)
+    if penetration:
+        guides = guides.out_of_head(prior.head)[0]
+    groom = guides.groom(0)
     path.parent.mkdir(parents=True, exist_ok=True)
     write_curves(path, groom.to_curves(guide=True), units=units)
     return len(groom)
@@ -142,14 +148,21 @@ def run_sample(args) -> int:
         write_and_report(groom, summary, args, t0)
         return 0
     with torch.no_grad():
-        groom = _guides(prior, args).groom(0)
+        guides, bent = _guides(prior, args), 0
+        if not args.no_penetration:  # densify corrects its dense strands itself
+            guides, report = guides.out_of_head(prior.head)
+            bent = report["bent"]
+        groom = guides.groom(0)
         args.output.parent.mkdir(parents=True, exist_ok=True)
         write_curves(args.output, groom.to_curves(guide=True), units=args.units)
     n = len(groom)
     if args.json:
-        print_json({"seed": args.seed, "strands": n, "output": str(args.output)})
+        print_json({"seed": args.seed, "strands": n, "bent_out_of_head": bent,
+                    "output": str(args.output)})  # fmt: skip
     else:
-        print(f"{_what(args)}: {n} guide strands; wrote {args.output}")
+        print(
+            f"{_what(args)}: {n} guide strands ({bent} bent out of the head); wrote {args.output}"
+        )
     return 0
 
 
@@ -167,6 +180,7 @@ def run_interpolate(args) -> int:
         for i in range(args.steps):
             t = i / (args.steps - 1)
             path = args.output / f"step_{i:02d}.{args.format.lstrip('.')}"
-            _write(prior, prior.interpolate(ha, hb, t), path)
+            _write(prior, prior.interpolate(ha, hb, t), path,
+                   penetration=not args.no_penetration)  # fmt: skip
             print(f"t={t:.2f}: wrote {path}")
     return 0

@@ -2,9 +2,11 @@
 
     python benchmarks/prior_samples.py
 
-Writes docs/prior_samples.png (seeds 0-15, front and back views of the
-decoded guide strands) and prints the share of guide vertices inside the
-head (trimesh's ray-cast inside test, independent of the SDF).
+Writes docs/prior_samples.png (seeds 0-15, front and back views of the guide
+strands as `groomfit sample --seed N` writes them: decoded, then bent out of
+the head by the penetration correction of paper App. C) and prints the share
+of guide vertices inside the head, as decoded and as written (trimesh's
+ray-cast inside test, independent of the SDF the correction uses).
 """
 
 from __future__ import annotations
@@ -25,11 +27,14 @@ DOCS = Path(__file__).resolve().parents[1] / "docs"
 def main() -> dict:
     prior = GroomPrior.load()
     head = prior.head
-    tiles, inside, total = [], 0, 0
+    tiles, inside, inside_decoded, bent, total = [], 0, 0, 0, 0
     with torch.no_grad():
         for seed in range(16):
-            groom = prior.decode(prior.sample(seed)).groom(0)
-            pts = groom.points.numpy()
+            decoded = prior.decode(prior.sample(seed))
+            written, report = decoded.out_of_head(head)
+            bent += report["bent"]
+            inside_decoded += int(head.mesh.contains(decoded.groom(0).points.reshape(-1, 3)).sum())
+            pts = written.groom(0).points.numpy()
             flat = pts.reshape(-1, 3)
             inside += int(head.mesh.contains(flat).sum())
             total += len(flat)
@@ -52,7 +57,13 @@ def main() -> dict:
     cv2.imwrite(
         str(DOCS / "prior_samples.png"), cv2.cvtColor(np.concatenate(rows, 0), cv2.COLOR_RGB2BGR)
     )
-    result = {"samples": 16, "vertices": total, "inside_fraction": inside / total}
+    result = {
+        "samples": 16,
+        "vertices": total,
+        "inside_fraction_decoded": inside_decoded / total,
+        "inside_fraction": inside / total,
+        "guides_bent": bent,
+    }
     print(json.dumps(result, indent=2))
     return result
 

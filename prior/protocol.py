@@ -65,6 +65,26 @@ class Guides:
         keep = self.present[i]
         return Strands(self.strands[i][keep].float(), uv[keep.cpu()].to(self.strands.device))
 
+    def out_of_head(self, head=None) -> tuple[Guides, dict]:
+        """The guides with their strands bent out of the head by the penetration
+        correction of the densification (paper App. C, :func:`prior.refine.
+        correct_penetration`), for grooms that are written out rather than fitted
+        (the decoders know the head only from their training data). No guide is
+        removed: a bald patch is worse than a guide still grazing the scalp.
+        Not differentiable. Returns the new guides and the correction's report
+        (summed over the batch; ``still_inside``: strands left with a vertex inside)."""
+        from prior.refine import correct_penetration
+
+        strands, report = self.strands.detach().clone(), {}
+        for b in range(len(strands)):
+            on = self.present[b]
+            strands[b][on], keep, rep = correct_penetration(strands[b][on], head)
+            rep["still_inside"] = int((~keep).sum())
+            for k, v in rep.items():
+                if k != "removed":
+                    report[k] = report.get(k, 0) + int(v)
+        return Guides(strands, self.present, self.baldness, self.latents), report
+
 
 @runtime_checkable
 class Prior(Protocol):

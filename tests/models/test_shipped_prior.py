@@ -39,6 +39,33 @@ def test_samples_are_grooms_on_the_head(head):
     assert inside.mean() < 0.05
 
 
+def test_sample_bends_guides_out_of_the_head(head, tmp_path, capsys):
+    from prior.formats import read_curves
+    from prior.model import GroomPrior
+    from prior.strands import Strands
+
+    prior = GroomPrior.load()
+    with torch.no_grad():
+        raw = prior.decode(prior.sample(seed=3))  # seed 3 grazes the head with many guides
+    fixed, report = raw.out_of_head(prior.head)
+    on = raw.present[0]
+    assert report["bent"] > 20 and torch.equal(fixed.present, raw.present)
+    assert torch.equal(fixed.strands[0, :, 0], raw.strands[0, :, 0])  # roots stay
+    seg = lambda s: (s[:, 1:] - s[:, :-1]).norm(dim=-1)  # noqa: E731
+    assert torch.allclose(seg(fixed.strands[0][on]), seg(raw.strands[0][on]), atol=1e-6)
+
+    def inside(path):
+        s = Strands.from_curves(read_curves(path)).points.numpy()
+        return len(s), head.mesh.contains(s[:, 1:].reshape(-1, 3)).mean()
+
+    assert main(["sample", "--seed", "3", "-o", str(tmp_path / "a.ply"), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["bent_out_of_head"] == report["bent"]
+    assert main(["sample", "--seed", "3", "--no-penetration", "-o", str(tmp_path / "b.ply")]) == 0
+    (n_a, in_a), (n_b, in_b) = inside(tmp_path / "a.ply"), inside(tmp_path / "b.ply")
+    assert n_a == n_b == int(on.sum())
+    assert in_b > 0.05 and in_a < 0.01
+
+
 def test_eval_prior_on_real_grooms(real_dev, capsys):
     assert (
         main(["eval", "prior", "--grooms", str(real_dev / "sintel" / "sintel_hair.tfx"), "--json"])
