@@ -22,7 +22,9 @@ def add_parser(sub) -> None:
         "process, score against the ground truth and write a markdown table (per scene and "
         "mean: F1 at 2mm/20deg, 3mm/30deg, 4mm/40deg, Chamfer, seconds, peak RSS).",
     )
-    p.add_argument("--methods", nargs="+", help="methods to run (default: all)")
+    p.add_argument("--methods", nargs="+",
+                   help="methods to run (default: mean retrieval points hairstyle full; "
+                   "also full-dense and prior:NAME)")  # fmt: skip
     p.add_argument(
         "--priors", nargs="+", metavar="NAME",
         help="compare priors instead: 'all' or names (see `groomfit priors`); the full "

@@ -40,6 +40,7 @@ __all__ = [
     "BenchScene",
     "SCENES",
     "METHODS",
+    "DEFAULT_METHODS",
     "method_names",
     "prior_method",
     "prior_figure",
@@ -325,6 +326,9 @@ METHODS: dict[str, Callable[[Path, Path], Curves]] = {
     "full": method_full,
     "full-dense": method_full_dense,
 }
+# what a plain `groomfit bench` runs: the baselines and the default pipeline
+# (full-dense, the quality preset's stage 5, adds a few minutes per scene)
+DEFAULT_METHODS = ("mean", "retrieval", "points", "hairstyle", "full")
 
 
 # ----------------------------------------------------------------------------- running
@@ -436,7 +440,7 @@ def run_bench(
     from prior.formats import read_curves
     from recon.metrics import scores
 
-    methods = list(methods or METHODS)
+    methods = list(methods or DEFAULT_METHODS)
     for m in methods:
         _method(m)
     chosen = [s for s in scene_specs if scenes is None or s.name in scenes]

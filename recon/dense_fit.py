@@ -26,9 +26,15 @@ penetration correction runs again.
 from __future__ import annotations
 
 import torch
-from torch.nn import functional as F
 
-__all__ = ["displace", "field_smoothness", "displacement_drift", "root_uv_of", "zero_field"]
+__all__ = [
+    "bilinear_at",
+    "displace",
+    "field_smoothness",
+    "displacement_drift",
+    "root_uv_of",
+    "zero_field",
+]
 
 
 def zero_field(knots: int, resolution: tuple[int, int], dtype=torch.float32, device=None):
@@ -70,15 +76,34 @@ def displace(points: torch.Tensor, root_uv: torch.Tensor, field: torch.Tensor) -
         ``field`` (and ``points``).
     """
     _check(points, root_uv, field)
-    k, _, h, w = field.shape
-    grid = (2.0 * root_uv.to(field.dtype) - 1.0).reshape(1, 1, -1, 2)
-    at_roots = F.grid_sample(
-        field.reshape(1, k * 3, h, w), grid, mode="bilinear", padding_mode="border",
-        align_corners=True,
-    )[0, :, 0]  # fmt: skip
-    knots = at_roots.reshape(k, 3, -1).permute(2, 0, 1)  # (N, K, 3)
+    k = field.shape[0]
+    knots = bilinear_at(field.reshape(k * 3, *field.shape[2:]), root_uv)  # (N, K * 3)
+    knots = knots.reshape(-1, k, 3)
     wts = knot_weights(points.shape[1], k, field.dtype, field.device)
     return points + torch.einsum("lk,nkc->nlc", wts, knots).to(points.dtype)
+
+
+def bilinear_at(grid: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
+    """``grid (C, H, W)`` read bilinearly at ``uv (N, 2)`` -> ``(N, C)``.
+
+    ``uv`` is (column, row) fraction in [0, 1], clamped; the grid's corner
+    texels sit at UV 0 and 1 (``grid_sample``'s ``align_corners=True``;
+    note the scalp maps of :mod:`prior.head` put texel centres at
+    ``(i + 0.5) / W`` instead). Written with gathers rather than
+    ``grid_sample`` because the field is the fitted parameter and
+    ``grid_sample``'s backward has no deterministic CUDA version, while a
+    gather's backward (an accumulating index_put) does."""
+    c, h, w = grid.shape
+    uv = uv.to(grid.dtype).clamp(0.0, 1.0)
+    x, y = uv[:, 0] * (w - 1), uv[:, 1] * (h - 1)
+    x0 = x.floor().clamp(max=w - 2).long()
+    y0 = y.floor().clamp(max=h - 2).long()
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    flat = grid.reshape(c, h * w).t()  # (H * W, C)
+    i00 = y0 * w + x0
+    top = flat[i00] * (1 - fx) + flat[i00 + 1] * fx
+    bottom = flat[i00 + w] * (1 - fx) + flat[i00 + w + 1] * fx
+    return top * (1 - fy) + bottom * fy
 
 
 def field_smoothness(field: torch.Tensor) -> torch.Tensor:

@@ -15,7 +15,8 @@ Stages (SPEC §3.9), each checkpointed in ``OUT/checkpoints/`` so that
    texels), initialised from h's decoding; then guides whose strands fall
    mostly outside the hair masks are marked bald.
 4. ``densify``   -- guides -> ~150K strands (:mod:`prior.densify` upsampling +
-   :mod:`prior.refine`); the dense groom is written as ``groom.data``.
+   :mod:`prior.refine`); the dense groom is written as ``groom.data`` (with
+   the dense fit on: kept in ``checkpoints/densified.safetensors`` for stage 5).
 5. ``dense_fit`` -- optional (``dense_steps > 0``, full mode): a smooth
    displacement field over the scalp and along the strands
    (:mod:`recon.dense_fit`) fitted to the images on sampled dense strands,
@@ -86,7 +87,7 @@ __all__ = [
 ]
 
 STAGES = ("load", "align", "hairstyle", "strands", "densify", "dense_fit", "export")
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 2  # 2: stage 5 (dense_fit) and the stored base learning rates
 
 
 @dataclass
@@ -929,6 +930,9 @@ def _reconstruct(
     dense_out, densified = None, None
     if last in state["done"] and dense_path.is_file():
         dense_out = read_curves(dense_path).points.reshape(-1, 100, 3)
+        (ckpt.dir / "densified.safetensors").unlink(
+            missing_ok=True
+        )  # a kill before the unlink below
     elif fit_dense and "densify" in state["done"]:
         saved = ckpt.load_tensors("densified")
         if saved is not None:
@@ -956,7 +960,9 @@ def _reconstruct(
         moved, summary = _dense_fit(
             *densified, objective, cfg, head, ckpt, state, progress, on_step
         )
+        del densified
         dense_out = _to_output(moved, alignment, cfg.export_frame)
+        del moved
         write_curves(dense_path, _curves(dense_out.astype(np.float32)))
         finish("dense_fit", t0, dense_fit=summary)
         (ckpt.dir / "densified.safetensors").unlink(missing_ok=True)  # 185 MB, done with
@@ -1028,7 +1034,7 @@ def _dense_fit(points, root_uv, objective, cfg, head, ckpt, state, progress, on_
     every = torch.ones(m, dtype=torch.bool, device=device)
 
     def sample(step: int) -> torch.Tensor:
-        g = torch.Generator().manual_seed(cfg.seed * 1_000_003 + step)
+        g = torch.Generator().manual_seed((cfg.seed * 1_000_003 + step) % 2**64)
         return torch.randperm(n, generator=g)[:m].sort().values
 
     def dense_loss(field, step):
@@ -1057,15 +1063,17 @@ def _dense_fit(points, root_uv, objective, cfg, head, ckpt, state, progress, on_
     with torch.no_grad():
         after = float(dense_loss(field, -1)[0])
         cpu_field = field.cpu() * 0.01
-        moved = torch.cat([
-            displace(points[i : i + 20000], root_uv[i : i + 20000], cpu_field)
-            for i in range(0, n, 20000)
-        ])  # fmt: skip
-        shift = (moved - points).norm(dim=-1)
+        moved, shift = torch.empty_like(points), torch.empty(points.shape[:2])
+        for i in range(0, n, 20000):  # in chunks: the groom is ~180 MB
+            moved[i : i + 20000] = displace(
+                points[i : i + 20000], root_uv[i : i + 20000], cpu_field
+            )
+            shift[i : i + 20000] = (moved[i : i + 20000] - points[i : i + 20000]).norm(dim=-1)
     summary = {
         "steps": cfg.dense_steps,
         "strands_per_step": m,
-        "loss_before": round(before, 5),  # the same held-out draw (step -1) before and after
+        # on one more random draw (step -1), the same before and after; all terms
+        "loss_before": round(before, 5),
         "loss_after": round(after, 5),
         "mean_displacement_mm": round(float(shift.mean()) * 1000, 3),
         "max_displacement_mm": round(float(shift.max()) * 1000, 3),

@@ -12,6 +12,7 @@ import torch
 
 from prior import GroomfitError
 from recon.dense_fit import (
+    bilinear_at,
     displace,
     displacement_drift,
     field_smoothness,
@@ -60,15 +61,31 @@ def test_displace_matches_the_reference():
     assert torch.equal(fast[:, 0], points[:, 0])  # roots never move
 
 
+def test_bilinear_at_matches_grid_sample():
+    from torch.nn import functional as F
+
+    g = torch.Generator().manual_seed(2)
+    grid = torch.randn(5, 6, 7, generator=g, dtype=torch.float64)
+    uv = torch.rand(40, 2, generator=g, dtype=torch.float64) * 1.2 - 0.1  # some outside: clamped
+    uv[:4] = torch.tensor([[0.0, 0.0], [1.0, 1.0], [0.0, 1.0], [1.0, 0.0]])
+    ref = F.grid_sample(grid[None], (2 * uv - 1)[None, None], mode="bilinear",
+                        padding_mode="border", align_corners=True)[0, :, 0].t()  # fmt: skip
+    torch.testing.assert_close(bilinear_at(grid, uv), ref)
+    torch.testing.assert_close(
+        bilinear_at(grid, uv[:4])[:, 0], grid[0, [0, -1, -1, 0], [0, -1, 0, -1]]
+    )
+
+
 def test_zero_and_constant_fields():
-    points = torch.randn(4, 100, 3)
-    uv = torch.rand(4, 2)
+    g = torch.Generator().manual_seed(3)
+    points = 0.1 * torch.randn(4, 100, 3, generator=g)  # metres: a head's size
+    uv = torch.rand(4, 2, generator=g)
     assert torch.equal(displace(points, uv, zero_field(6, (8, 10))), points)
     c = torch.tensor([0.01, -0.02, 0.005])
     field = c[None, :, None, None].expand(6, 3, 8, 10).contiguous()
     moved = displace(points, uv, field) - points
     ramp = (torch.linspace(0, 6, 100).clamp(max=1.0))[None, :, None]  # to knot 1, then flat
-    torch.testing.assert_close(moved, (ramp * c).expand(4, 100, 3), atol=1e-7, rtol=1e-5)
+    torch.testing.assert_close(moved, (ramp * c).expand(4, 100, 3), atol=5e-8, rtol=1e-5)
     w = knot_weights(100, 6)
     assert w.shape == (100, 6) and float(w[0].abs().sum()) == 0.0
     t = torch.linspace(0, 6, 100)
@@ -154,39 +171,47 @@ def _config(**kw):
 
 def test_dense_fit_moves_the_groom_and_resumes_exactly(capture, tmp_path):
     from prior.formats import read_curves
+    from prior.refine import RefineConfig
     from recon.fit import reconstruct
 
-    off = reconstruct(capture, tmp_path / "off", _config(dense_steps=0), progress=False)
+    # without the penetration correction no strand is removed: the grooms line up
+    kw = dict(refine=RefineConfig(noise=0.0, wisps=0, duplicates=1, penetration=False))
+    off = reconstruct(capture, tmp_path / "off", _config(dense_steps=0, **kw), progress=False)
     assert off.metrics["dense_fit"] is None and "dense_fit" not in off.metrics["history"]
-    a = reconstruct(capture, tmp_path / "a", _config(), progress=False)
+    a = reconstruct(capture, tmp_path / "a", _config(**kw), progress=False)
     s = a.metrics["dense_fit"]
     assert len(a.metrics["history"]["dense_fit"]) == 6 and s["steps"] == 6
     assert s["strands_per_step"] == 300 and s["mean_displacement_mm"] > 0.0
     assert not (tmp_path / "a" / "checkpoints" / "densified.safetensors").exists()
     before = read_curves(off.paths["groom_data"]).points.reshape(-1, 100, 3)
     after = read_curves(a.paths["groom_data"]).points.reshape(-1, 100, 3)
-    assert len(after) == a.strands <= len(before)
-    if len(after) == len(before):  # same densification, roots kept, the rest moved
-        np.testing.assert_allclose(after[:, 0], before[:, 0], atol=1e-6)
-        assert np.abs(after - before).max() > 1e-5
+    assert len(after) == a.strands == len(before) and s["removed_penetrating"] == 0
+    np.testing.assert_allclose(after[:, 0], before[:, 0], atol=1e-6)  # roots kept
+    assert np.abs(after - before).max() > 1e-5  # the rest moved
 
     def stop(stage, step):
         if stage == "dense_fit" and step == 3:
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        reconstruct(capture, tmp_path / "b", _config(), progress=False, on_step=stop)
+        reconstruct(capture, tmp_path / "b", _config(**kw), progress=False, on_step=stop)
     state = json.loads((tmp_path / "b" / "checkpoints" / "state.json").read_text())
     assert state["stage"] == "dense_fit" and state["step"] == 2
     assert "densify" in state["done"] and "dense_fit" not in state["done"]
     assert (tmp_path / "b" / "checkpoints" / "densified.safetensors").is_file()
-    b = reconstruct(capture, tmp_path / "b", _config(), resume=True, progress=False)
+    b = reconstruct(capture, tmp_path / "b", _config(**kw), resume=True, progress=False)
     assert (tmp_path / "a" / "groom.data").read_bytes() == (
         tmp_path / "b" / "groom.data"
     ).read_bytes()
     assert a.metrics["history"] == b.metrics["history"]
+    assert not (tmp_path / "b" / "checkpoints" / "densified.safetensors").exists()
+
     # a finished run resumes to the same groom without refitting
-    c = reconstruct(capture, tmp_path / "b", _config(), resume=True, progress=False)
+    def no_refit(stage, step):
+        assert stage != "dense_fit", "a finished dense fit ran again"
+
+    c = reconstruct(capture, tmp_path / "b", _config(**kw), resume=True, progress=False,
+                    on_step=no_refit)  # fmt: skip
     assert c.metrics["dense_fit"] == a.metrics["dense_fit"]
 
 
