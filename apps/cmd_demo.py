@@ -42,11 +42,16 @@ def _finished_demo(out: Path) -> bool:
     return (out / "demo.json").is_file() and "export" in state.get("done", [])
 
 
+SCORE_POINTS = 300_000  # per direction, as `groomfit bench --max-points`: 29 s instead of 86
+
+
 def _score(capture: Path, groom: Path, frame: str) -> dict:
     """``{"scores": ...}`` of the groom against the capture's ground truth, both
     resampled to 100 points per strand (as ``groomfit eval recon``) and taken to
     the template head frame with the true head transform, so the thresholds are
-    in millimetres (the capture's own frame is scaled); ``{}`` without a truth."""
+    in millimetres (the capture's own frame is scaled); ``{}`` without a truth.
+    An unbiased, seeded estimate from :data:`SCORE_POINTS` query points per
+    direction (``groomfit eval recon`` gives the exact scores)."""
     from prior.formats import read_curves
     from prior.strands import resample_polylines
     from recon.align import load_head_alignment
@@ -64,7 +69,8 @@ def _score(capture: Path, groom: Path, frame: str) -> dict:
         if in_frame == "head":  # the estimated head frame: back to the capture first
             pts = load_head_alignment(Path(groom).parent / "head_transform.json").to_capture(pts)
         grooms.append(alignment.to_template(pts))
-    return {"scores": {k: round(v, 4) for k, v in scores(*grooms).items()}}
+    s = scores(*grooms, max_points=SCORE_POINTS)
+    return {"scores": {k: round(v, 4) for k, v in s.items()}, "score_points": SCORE_POINTS}
 
 
 def run(args) -> int:

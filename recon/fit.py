@@ -778,7 +778,7 @@ def _reconstruct(
     ckpt.save_state(state)
     torch.manual_seed(cfg.seed)
 
-    def finish(stage: str, t0: float, **extra) -> None:
+    def finish(stage: str, t0: float, skipped: str = "", **extra) -> None:
         if stage not in state["done"]:  # a resumed, finished stage keeps its time
             state["seconds"][stage] = round(
                 state["seconds"].get(stage, 0.0) + time.perf_counter() - t0, 3
@@ -786,7 +786,10 @@ def _reconstruct(
             state["done"].append(stage)
         state.update(extra)
         ckpt.save_state(state)
-        _log(progress, f"[{stage}] done in {state['seconds'][stage]:.1f} s")
+        if skipped:
+            _log(progress, f"[{stage}] skipped ({skipped})")
+        else:
+            _log(progress, f"[{stage}] done in {state['seconds'][stage]:.1f} s")
 
     # (0) load + orientation
     t0 = t_load
@@ -930,9 +933,8 @@ def _reconstruct(
     dense_out, densified = None, None
     if last in state["done"] and dense_path.is_file():
         dense_out = read_curves(dense_path).points.reshape(-1, 100, 3)
-        (ckpt.dir / "densified.safetensors").unlink(
-            missing_ok=True
-        )  # a kill before the unlink below
+        # stage 5 finished, but a kill may have come before its unlink below
+        (ckpt.dir / "densified.safetensors").unlink(missing_ok=True)
     elif fit_dense and "densify" in state["done"]:
         saved = ckpt.load_tensors("densified")
         if saved is not None:
@@ -967,7 +969,8 @@ def _reconstruct(
         finish("dense_fit", t0, dense_fit=summary)
         (ckpt.dir / "densified.safetensors").unlink(missing_ok=True)  # 185 MB, done with
     elif "dense_fit" not in state["done"]:
-        finish("dense_fit", t0, dense_fit=None)
+        why = "--dense-steps 0" if cfg.mode == "full" else f"{cfg.mode} mode"
+        finish("dense_fit", t0, skipped=why, dense_fit=None)
 
     # (6) export + report
     t0 = time.perf_counter()

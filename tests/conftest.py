@@ -66,6 +66,19 @@ def random_curves(rng: np.random.Generator, n: int = 20, ragged: bool = True, ex
     return Curves(np.concatenate(pts), counts, **kw)
 
 
+def tiny_capture(out: Path, category: str, seed: int, roots: int, *, views: int = 5,
+                 render_seed: int = 0, frame=None) -> Path:  # fmt: skip
+    """Render recipe groom ``(category, seed)`` with ``roots`` strands into a
+    ``views`` x 96² capture folder ``out`` (optionally in a similarity ``frame``)."""
+    from prior.synth import generate
+    from recon.render import RenderConfig, render_capture
+
+    groom = generate(category, seed, roots=roots).strands
+    cfg = RenderConfig(views=views, size=96, supersample=1, seed=render_seed)
+    render_capture(groom.to_curves(), out, cfg, frame=frame)
+    return out
+
+
 def run_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
     """Run ``python -m apps`` as a user would, capturing output."""
     return subprocess.run(

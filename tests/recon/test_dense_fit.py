@@ -20,6 +20,7 @@ from recon.dense_fit import (
     root_uv_of,
     zero_field,
 )
+from tests.conftest import tiny_capture
 
 
 def _reference_displace(points, root_uv, field):
@@ -146,13 +147,7 @@ def test_root_uv_of_dense_texels():
 
 @pytest.fixture(scope="module")
 def capture(tmp_path_factory):
-    from prior.synth import generate
-    from recon.render import RenderConfig, render_capture
-
-    groom = generate("side_part", 2, roots=1500).strands
-    out = tmp_path_factory.mktemp("capture")
-    render_capture(groom.to_curves(), out, RenderConfig(views=5, size=96, supersample=1, seed=0))
-    return out
+    return tiny_capture(tmp_path_factory.mktemp("capture"), "side_part", 2, 1500)
 
 
 def _config(**kw):

@@ -21,6 +21,7 @@ from recon.fit import (
     preset_config,
     reconstruct,
 )
+from tests.conftest import tiny_capture
 
 
 def _tiny_config(**kw):
@@ -35,14 +36,10 @@ def _tiny_config(**kw):
 
 @pytest.fixture(scope="module")
 def capture(tmp_path_factory):
-    from prior.synth import generate
-    from recon.render import RenderConfig, random_similarity, render_capture
+    from recon.render import random_similarity
 
-    groom = generate("bob", 3, roots=1500).strands
-    out = tmp_path_factory.mktemp("capture")
-    cfg = RenderConfig(views=6, size=96, supersample=1, seed=0)
-    render_capture(groom.to_curves(), out, cfg, frame=random_similarity(2))
-    return out
+    return tiny_capture(tmp_path_factory.mktemp("capture"), "bob", 3, 1500, views=6,
+                        frame=random_similarity(2))  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -274,6 +271,7 @@ def test_cli_demo_reconstructs_and_scores_in_the_head_frame(capture, tmp_path, c
     assert _cli("demo", "--capture", capture, "-o", out, "--json", *flags) == 0
     s = json.loads(capsys.readouterr().out)
     assert 0.0 <= s["scores"]["f1_3mm_30deg"] <= 1.0 and s["scores"]["chamfer_mm"] > 0
+    assert s["score_points"] == 300_000
     assert json.loads((out / "demo.json").read_text())["scores"] == s["scores"]
     # running the demo again simply redoes it
     assert _cli("demo", "--capture", capture, "-o", out, "--json", *flags) == 0

@@ -14,7 +14,7 @@ import pytest
 from prior import GroomfitError
 from prior.refine import RefineConfig
 from recon.fit import preset_config, reconstruct
-from tests.conftest import REPO
+from tests.conftest import REPO, tiny_capture
 
 FAST = ["--hairstyle-steps", "4", "--strand-steps", "4", "--candidates", "2",
         "--max-image-size", "96", "--no-report", "--wisps", "0", "--noise", "0",
@@ -23,13 +23,7 @@ FAST = ["--hairstyle-steps", "4", "--strand-steps", "4", "--candidates", "2",
 
 @pytest.fixture(scope="module")
 def capture(tmp_path_factory):
-    from prior.synth import generate
-    from recon.render import RenderConfig, render_capture
-
-    groom = generate("bob", 5, roots=1200).strands
-    out = tmp_path_factory.mktemp("capture")
-    render_capture(groom.to_curves(), out, RenderConfig(views=5, size=96, supersample=1, seed=1))
-    return out
+    return tiny_capture(tmp_path_factory.mktemp("capture"), "bob", 5, 1200, render_seed=1)
 
 
 def _register(tmp_path, name: str, target: str) -> dict:
