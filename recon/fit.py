@@ -956,6 +956,7 @@ def _reconstruct(
             dense_out = _to_output(dense.points.numpy(), alignment, cfg.export_frame)
             write_curves(dense_path, _curves(dense_out.astype(np.float32)))
         finish("densify", t0, densify={k: v for k, v in report.items() if k not in ("config",)})
+        del dense  # ~180 MB; stage 5 holds its own reference
 
     t0 = time.perf_counter()
     if densified is not None:
