@@ -309,13 +309,12 @@ def method_full(capture_dir: Path, work: Path) -> Curves:
     return _method_fit("full", capture_dir, work)
 
 
-DENSE_STEPS = 60  # the full-dense method's stage 5 (as --dense-steps 60)
-
-
 def method_full_dense(capture_dir: Path, work: Path) -> Curves:
-    """The full reconstruction with stage 5, the dense fit, on
-    (``groomfit reconstruct --dense-steps 60``)."""
-    return _method_fit("full", capture_dir, work, dense_steps=DENSE_STEPS)
+    """The full reconstruction with stage 5, the dense fit, as many steps as the
+    quality preset gives it (60: ``groomfit reconstruct --dense-steps 60``)."""
+    from recon.fit import PRESETS
+
+    return _method_fit("full", capture_dir, work, dense_steps=PRESETS["quality"]["dense_steps"])
 
 
 METHODS: dict[str, Callable[[Path, Path], Curves]] = {
@@ -327,7 +326,7 @@ METHODS: dict[str, Callable[[Path, Path], Curves]] = {
     "full-dense": method_full_dense,
 }
 # what a plain `groomfit bench` runs: the baselines and the default pipeline
-# (full-dense, the quality preset's stage 5, adds a few minutes per scene)
+# (full-dense, the quality preset's stage 5, adds about 45 s per scene)
 DEFAULT_METHODS = ("mean", "retrieval", "points", "hairstyle", "full")
 
 
