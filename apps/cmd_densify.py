@@ -36,6 +36,12 @@ def add_refine_flags(p, seed: bool = True, method: str | None = None) -> None:
         "as plain root-relative displacements",
     )
     p.add_argument(
+        "--no-lift",
+        action="store_true",
+        help="do not lift each transported guide copy to its guide's height above the "
+        "scalp (the default lift keeps scalp-hugging styles such as buns out of the head)",
+    )
+    p.add_argument(
         "--wisps",
         type=int,
         default=d.wisps,
@@ -153,7 +159,8 @@ def densify(gmap, args, cfg, head=None) -> tuple:
     from prior.refine import refine
 
     t = time.perf_counter()
-    dense = upsample(gmap.strands, gmap.present, method=args.method, frame=args.frame, head=head)
+    dense = upsample(gmap.strands, gmap.present, method=args.method, frame=args.frame,
+                     keep_clearance=not args.no_lift, head=head)  # fmt: skip
     up_s = time.perf_counter() - t
     _log(f"upsample ({args.method}): {int(gmap.present.sum())} guides -> {len(dense)} strands "
          f"in {up_s:.1f} s")  # fmt: skip
@@ -168,6 +175,7 @@ def densify(gmap, args, cfg, head=None) -> tuple:
         "strands": len(groom),
         "method": args.method,
         "frame": args.frame,
+        "lift": not args.no_lift,
         "seconds": {"upsample": up_s, **report["seconds"]},
         "penetration_permille_before": report["penetration_permille_before"],
         "penetration_permille_after": report["penetration_permille_after"],

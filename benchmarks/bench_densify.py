@@ -10,7 +10,8 @@
 2. Penetration (the paper's Table 4): held-out synthetic guide grooms
    (``prior.synth.generate(category, seed, roots="guide")`` at the test
    seeds after the upsampler's validation seeds) upsampled by nearest and bilinear, in
-   the scalp and global frames, and by the shipped neural upsampler (when
+   the scalp frame with and without the clearance lift (``keep_clearance``, the
+   default) and in the global frame, and by the shipped neural upsampler (when
    ``prior/weights/upsampler.safetensors`` is there), before any penetration correction; per
    mille of vertices and of strands inside the head SDF. With the ground
    truth (the same recipe grown on the dense texels) also the mean vertex
@@ -37,12 +38,23 @@ from prior.upsampler import VALIDATION_SEEDS, WEIGHTS_FILE
 from prior.weights import WEIGHTS_DIR
 
 NEURAL = (WEIGHTS_DIR / WEIGHTS_FILE).is_file()
-VARIANTS = (
-    ("nearest", "scalp"),
-    ("bilinear", "scalp"),
-    ("nearest", "global"),
-    ("bilinear", "global"),
-) + ((("neural", "scalp"),) if NEURAL else ())
+VARIANTS = (  # (method, frame, keep_clearance); the first two and neural are the defaults
+    ("nearest", "scalp", True),
+    ("bilinear", "scalp", True),
+    ("nearest", "scalp", False),
+    ("bilinear", "scalp", False),
+    ("nearest", "global", False),
+    ("bilinear", "global", False),
+) + ((("neural", "scalp", True),) if NEURAL else ())
+SHORT = {"nearest": "NN", "bilinear": "BL", "neural": "neural"}
+
+
+def key(method: str, frame: str, lift: bool) -> str:
+    return f"{method}_{frame}" + ("" if lift else "_nolift")
+
+
+def label(method: str, frame: str, lift: bool) -> str:
+    return f"{SHORT[method]} {frame}" + (" lift" if lift else "")
 
 
 def time_pipeline(name: str, guides, present, head, threads: int, method: str = "bilinear") -> dict:
@@ -117,17 +129,18 @@ def main(categories: list[str], seeds: int, gt: bool, out: Path | None) -> dict:
             if truth is not None:
                 row["gt_vertex"] = penetration_permille(truth, head)
                 row["gt_strand"] = penetration_permille(truth, head, per="strand")
-            for method, frame in VARIANTS:
-                dense = upsample(g.strands, method=method, frame=frame, head=head)
-                k = f"{method}_{frame}"
+            for method, frame, lift in VARIANTS:
+                dense = upsample(g.strands, method=method, frame=frame, keep_clearance=lift,
+                                 head=head)  # fmt: skip
+                k = key(method, frame, lift)
                 row[f"{k}_vertex"] = penetration_permille(dense, head)
                 row[f"{k}_strand"] = penetration_permille(dense, head, per="strand")
                 if truth is not None:
                     row[f"{k}_err_mm"] = texel_error_mm(dense, truth)
             rows.append(row)
             print(f"{name:18s} {seed}: " + "  ".join(
-                f"{m[0]}{f[0]} {row[f'{m}_{f}_vertex']:.2f}/{row[f'{m}_{f}_strand']:.1f}"
-                for m, f in VARIANTS), flush=True)  # fmt: skip
+                f"{label(*v)} {row[key(*v) + '_vertex']:.2f}/{row[key(*v) + '_strand']:.1f}"
+                for v in VARIANTS), flush=True)  # fmt: skip
     if out:
         out.write_text(report_markdown(timing, rows, gt, seeds))
     return {"timing": timing, "penetration": rows}
@@ -170,22 +183,22 @@ def report_markdown(timing: list[dict], rows: list[dict], gt: bool, seeds: int) 
         "test seed is where the upsampler's training picked its checkpoint), upsampled to "
         "216 x 288, no penetration correction. "
         "Per mille of vertices 1..99 (roots excluded) / of strands with a vertex inside the "
-        "head SDF. *scalp*: guides transported along the scalp normals (the default); "
-        "*global*: plain root-relative displacements."
+        "head SDF. *scalp*: guides transported along the scalp normals; *global*: plain "
+        "root-relative displacements; *lift*: each transported copy lifted to its guide's "
+        "height above the scalp (up to 5 mm). *scalp lift* is the default. NN = nearest, "
+        "BL = bilinear."
         + (
             " *err*: mean vertex distance to the ground-truth dense strand at the same texel "
-            "(the recipe grown on the dense texels; NS = nearest scalp, BS = bilinear scalp, ...)."
+            "(the recipe grown on the dense texels)."
             if gt
             else ""
         ),  # fmt: skip
         "",
     ]
-    keys = [f"{m}_{f}" for m, f in VARIANTS]
-    head_cols = ["category"] + [f"{m} {f} ‰ v / s" for m, f in VARIANTS]
+    keys = [key(*v) for v in VARIANTS]
+    head_cols = ["category"] + [f"{label(*v)} ‰ v / s" for v in VARIANTS]
     if gt:
-        head_cols += ["truth ‰ v / s"] + [
-            f"{m[0].upper()}{f[0].upper()} err mm" for m, f in VARIANTS
-        ]
+        head_cols += ["truth ‰ v / s"] + [f"{label(*v)} err mm" for v in VARIANTS]
     lines.append("| " + " | ".join(head_cols) + " |")
     lines.append("|" + "---|" * len(head_cols))
     by_cat: dict[str, list[dict]] = {}
@@ -216,13 +229,19 @@ NOTES = """## Notes
   small tensor ops gain nothing from a second one); the other stages use the
   default. On these shared cores a second torch thread often *costs* time
   (a busy core makes every parallel op wait), hence both rows.
-* Nearest copies guides whole; it only penetrates where a copy moved to a
-  root up to half a guide texel (0.5-1.5 cm) away cuts into the head --
-  almost nowhere except in the gathered styles (ponytail, bun), where the
-  guides wrap tightly around the head. Bilinear blends guides from the two
-  sides of a parting line or a layered cut into strands that dip into the
-  scalp (bob, lob, centre part, curtain bangs, shag, wolf cut): the paper's
-  BL effect, of the same size per strand.
+* Without the lift, nearest copies guides whole and only penetrates where a
+  copy moved to a root up to half a guide texel (0.5-1.5 cm) away cuts into
+  the head -- almost nowhere except in the gathered styles (ponytail, bun),
+  whose guides hug the head for 20 cm: the head is not a sphere, so no
+  rotation about the root keeps a long copy on it. The lift (the default)
+  raises each transported copy, point by point along the SDF gradient, to
+  its guide's own height above the scalp there (capped at 5 mm), so a copy
+  of a guide that is outside the head is outside too: nearest goes to 0, as
+  in the paper. Bilinear still blends guides from the two sides of a parting
+  line or a layered cut into strands that dip into the scalp (bob, lob,
+  centre part, curtain bangs, shag, wolf cut): the paper's BL effect, of the
+  same size per strand. The lift costs about 0.6 s of upsampling and leaves
+  the distance to the ground truth as it was.
 * Frames: transporting the guides along the scalp normals (*scalp*, the
   default) helps most where copies are moved around a curved head (nearest
   on ponytail/bun, bilinear across partings) and costs a little where
@@ -234,14 +253,13 @@ NOTES = """## Notes
 * The per mille of strands is the paper's hair count; vertices are what
   the penetration correction works on. The ground-truth dense grooms have
   (almost) none.
-* Neural (the shipped `prior/weights/upsampler.safetensors`, scalp frame):
-  its weights stay close to bilinear except along parting lines and layered
-  cuts, where it leans towards one side. It roughly halves bilinear's
-  penetration on the parted styles (bob, lob, centre part, curtain bangs,
-  shag) and is about as close to the ground truth; it cannot help the
-  gathered styles (ponytail, bun), whose guides themselves wrap into the
-  head, and they dominate the mean. Its upsampling costs about 1 s more on
-  2 cores (the 12 convolutions over the 216 x 288 map).
+* Neural (the shipped `prior/weights/upsampler.safetensors`, scalp frame
+  with the lift, trained on crops with the same lift): its weights stay
+  close to bilinear except along parting lines and layered cuts, where it
+  leans towards one side. It roughly halves bilinear's penetration on the
+  parted styles (bob, lob, centre part, curtain bangs, shag) and is about as
+  close to the ground truth. Its upsampling costs about 0.5 s more than
+  bilinear on 2 cores (the 12 convolutions over the 216 x 288 map).
 """
 
 

@@ -37,6 +37,21 @@ Working space (the choice documented here)
     styles, less for bilinear across partings) but a little more where
     strands lie along the scalp far from their root (slicked back).
 
+Clearance (``keep_clearance=True``, the default)
+    A head is not a sphere, so a strand that hugs the scalp for 20 cm (a bun,
+    a ponytail's pulled-back hair) cuts into it when copied a guide texel
+    away, however the copy is turned. Each transported neighbour is therefore
+    lifted, point by point along the SDF gradient, to at least its guide's
+    own height above the scalp at that point, capped at ``CLEARANCE_CAP``
+    (5 mm): what hugs the scalp keeps hugging it at the same height, and
+    what is farther away than the cap is left alone. The root never moves.
+    This is part of transporting a neighbour, before any blend, so the
+    nearest copy of a guide that is outside the head is outside too; blends
+    can still cut in where neighbours disagree (the chord between two
+    strands curving over the head), which is what the neural weights and,
+    after them, the App. C correction handle. ``benchmarks/DENSIFY.md``
+    measures both settings.
+
 Missing and bald guides
     Neighbours off the guide scalp mask (or off the grid) are excluded and the
     bilinear weights renormalised over the on-scalp ones (every dense scalp
@@ -77,6 +92,12 @@ upsample with unless told (``groomfit reconstruct``: ``recon.fit.FitConfig.upsam
 FRAMES = ("scalp", "global")
 ROOT_OFFSET = 2e-4
 """Dense roots sit this far (m) above the scalp (= ``prior.synth.engine.ROOT_OFFSET``)."""
+
+CLEARANCE_CAP = 0.005
+"""A transported neighbour point is lifted to at least ``min(guide's clearance, this)`` (m)."""
+
+LIFT_STEPS = 3
+"""Gradient steps of the clearance lift (each closes most of what is left)."""
 
 ON_SCALP_M = 0.005
 """Guide roots farther than this from the head surface are not on the template scalp."""
@@ -369,12 +390,82 @@ def _bald_texels(present: torch.Tensor, nb: Neighbours, method: str, threshold: 
     return (bald_weight > threshold) | ~here.any(1)
 
 
+def guide_clearance(gmap: GuideMap, head: TemplateHead, cap: float = CLEARANCE_CAP) -> torch.Tensor:
+    """``(T, 100)`` each guide point's height above the scalp (head SDF, metres),
+    capped at ``cap``: the floor of its transported copies (module docstring)."""
+    return head.sdf(gmap.strands).clamp(max=cap)
+
+
+def transported_neighbours(
+    gmap: GuideMap,
+    nb: Neighbours,
+    sel: torch.Tensor,
+    frame: str = "scalp",
+    floor: torch.Tensor | None = None,
+    head: TemplateHead | None = None,
+) -> torch.Tensor:
+    """The four neighbour guides of the dense texels ``sel`` moved to their roots.
+
+    Args:
+        gmap: the guides on the guide texels.
+        nb: :func:`neighbours` of the dense map.
+        sel: ``(n,)`` long dense texel indices.
+        frame: ``"scalp"`` (turned by the minimal rotation of the guide's
+            normal onto the dense texel's) or ``"global"``.
+        floor: ``(T, 100)`` :func:`guide_clearance` to keep (None: no lift).
+        head: whose SDF lifts the copies (default: the shared one).
+
+    Returns:
+        ``(n, 4, 100, 3)`` metres, each copy relative to the dense root
+        (``nb.roots + ROOT_OFFSET * nb.normals``); corners off the guide
+        scalp hold guide 0's copy (their blend weight is 0); those and bald
+        guides are not lifted.
+    """
+    if frame not in FRAMES:
+        raise ValueError(f"frame must be one of {', '.join(FRAMES)}, not {frame!r}")
+    idx = nb.index[sel].clamp(min=0)
+    x = gmap.strands[idx] - gmap.strands[idx][:, :, :1]  # (n, 4, 100, 3)
+    if frame == "scalp":
+        rot = _minimal_rotations(nb.guide_normals[idx], nb.normals[sel][:, None])
+        x = torch.einsum("ckij,ckpj->ckpi", rot, x)
+    if floor is None:
+        return x
+    sdf = (head or template_head()).sdf
+    base = (nb.roots[sel] + ROOT_OFFSET * nb.normals[sel])[:, None, None]
+    want = floor[idx]
+    used = (nb.index[sel] >= 0) & gmap.present[idx]  # the others have no blend weight
+    low = (want > sdf(x + base)) & used[..., None]
+    low[:, :, 0] = False  # the root stays on its texel
+    where = torch.nonzero(low, as_tuple=True)
+    if len(where[0]) == 0:
+        return x
+    p, b, w = x[where], base[where[0], 0, 0], want[where]
+    # steps along the normalised SDF gradient; the grid field is not an exact
+    # distance, so a few steps (on the points still short) reach the floor
+    for _ in range(LIFT_STEPS):
+        short = (w - sdf(p + b)).clamp(min=0.0)
+        if not bool((short > 0).any()):
+            break
+        g = sdf.gradient(p + b)
+        p = p + short[:, None] * g / g.norm(dim=-1, keepdim=True).clamp(min=1e-12)
+    x = x.clone()
+    x[where] = p
+    return x
+
+
 def _blend(
-    weights5: torch.Tensor, gmap: GuideMap, nb: Neighbours, keep: torch.Tensor, frame: str
+    weights5: torch.Tensor,
+    gmap: GuideMap,
+    nb: Neighbours,
+    keep: torch.Tensor,
+    frame: str,
+    keep_clearance: bool = True,
+    head: TemplateHead | None = None,
 ) -> torch.Tensor:
     """Dense strands ``(K, 100, 3)`` at the kept texels from per-texel weights ``(D, 5)``."""
     if frame not in FRAMES:
         raise ValueError(f"frame must be one of {', '.join(FRAMES)}, not {frame!r}")
+    head = head or template_head()
     sel = torch.nonzero(keep)[:, 0]
     idx = nb.index[sel].clamp(min=0)
     here = gmap.present[idx] & (nb.index[sel] >= 0)  # (K, 4)
@@ -384,16 +475,14 @@ def _blend(
     # a missing neighbour's weight moves onto the bilinear channel (weights keep their sum)
     a5 = a[:, 4] + (a[:, :4] * ~here).sum(1)
     eff = a[:, :4] * here + a5[:, None] * bil  # (K, 4)
-    disp = gmap.strands - gmap.strands[:, :1]  # (T, 100, 3) root-relative
+    floor = guide_clearance(gmap, head) if keep_clearance else None
     base = nb.roots[sel] + ROOT_OFFSET * nb.normals[sel]
     out = torch.empty(len(sel), NUM_POINTS, 3)
     for s in range(0, len(sel), 4096):
-        e, i = eff[s : s + 4096], idx[s : s + 4096]
-        x = disp[i]  # (C, 4, 100, 3)
-        if frame == "scalp":
-            rot = _minimal_rotations(nb.guide_normals[i], nb.normals[sel[s : s + 4096]][:, None])
-            x = torch.einsum("ckij,ckpj->ckpi", rot, x)
-        out[s : s + 4096] = torch.einsum("ck,ckpi->cpi", e, x) + base[s : s + 4096, None]
+        x = transported_neighbours(gmap, nb, sel[s : s + 4096], frame, floor, head)
+        out[s : s + 4096] = (
+            torch.einsum("ck,ckpi->cpi", eff[s : s + 4096], x) + base[s : s + 4096, None]
+        )
     return out
 
 
@@ -425,6 +514,7 @@ def combine(
     texels=None,
     resolution: tuple[int, int] | None = None,
     frame: str = "scalp",
+    keep_clearance: bool = True,
     bald: str = "bilinear",
     bald_threshold: float = 0.5,
     head: TemplateHead | None = None,
@@ -443,6 +533,8 @@ def combine(
         texels: see :func:`guide_map` (unbatched only).
         resolution: the dense map; default the weight map's ``(H, W)``.
         frame: ``"scalp"`` (transported) or ``"global"`` displacements.
+        keep_clearance: lift each transported neighbour to its guide's
+            height above the scalp (module docstring).
         bald: which rule makes a dense texel bald: ``"bilinear"`` (bald weight
             > ``bald_threshold``) or ``"nearest"`` (nearest neighbour bald).
         head: the template head (default: the shared one).
@@ -462,6 +554,7 @@ def combine(
                 None if present is None else present[b],
                 resolution=resolution,
                 frame=frame,
+                keep_clearance=keep_clearance,
                 bald=bald,
                 bald_threshold=bald_threshold,
                 head=head,
@@ -476,7 +569,7 @@ def combine(
     gmap = guide_map(guides, present, texels, head)
     w5 = nb.gather(weights.detach().float().cpu()[None])[0]  # (D, 5)
     keep = ~_bald_texels(gmap.present, nb, bald, bald_threshold)
-    pts = _blend(w5, gmap, nb, keep, frame)
+    pts = _blend(w5, gmap, nb, keep, frame, keep_clearance, head)
     return Strands(pts, nb.uv[keep])
 
 
@@ -488,6 +581,7 @@ def upsample(
     method: str = "bilinear",
     resolution: tuple[int, int] = DENSE_RES,
     frame: str = "scalp",
+    keep_clearance: bool = True,
     bald_threshold: float = 0.5,
     head: TemplateHead | None = None,
     upsampler=None,
@@ -503,6 +597,8 @@ def upsample(
             of :class:`prior.upsampler.Upsampler`; 216 x 288 only).
         resolution: the dense map (216 x 288).
         frame: ``"scalp"`` or ``"global"`` (module docstring).
+        keep_clearance: lift each transported neighbour to its guide's
+            height above the scalp, up to ``CLEARANCE_CAP`` (module docstring).
         bald_threshold: bilinear bald weight above which a texel is bald.
         head: the template head (default: the shared one).
         upsampler: the :class:`prior.upsampler.Upsampler` of ``neural``
@@ -531,4 +627,4 @@ def upsample(
             w5[:, 4] = 1.0
     bald = "nearest" if method == "nearest" else "bilinear"
     keep = ~_bald_texels(gmap.present, nb, bald, bald_threshold)
-    return Strands(_blend(w5, gmap, nb, keep, frame), nb.uv[keep])
+    return Strands(_blend(w5, gmap, nb, keep, frame, keep_clearance, head), nb.uv[keep])

@@ -240,6 +240,8 @@ class BilinearGuides:
     upsampling of :func:`prior.densify.upsample` (scalp frame: neighbour
     displacements rotated to the dense texel's normal), precomputed for one
     baldness pattern so that it is a fixed linear map of the guide points.
+    It leaves out densify's clearance lift (nonlinear; the fit's penetration
+    term keeps the guides out of the head instead).
 
     Args:
         present: ``(T,)`` bool guides with hair.

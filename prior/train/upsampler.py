@@ -32,8 +32,9 @@ through detached parameters, so each network only follows its own loss; the
 shared loop clips their gradients together), at a fixed learning rate (the
 paper's 1e-4 by default; the shipped run used 5e-4). Training runs on random
 crops in densification's scalp frame (each neighbour's code turned from its
-guide's scalp normal to the dense texel's, as :func:`prior.densify.upsample`
-turns the strands), with zero padding at the crop borders that the full map
+guide's scalp normal to the dense texel's and lifted to its guide's clearance,
+as :func:`prior.densify.upsample` turns and lifts the strands; the lifts are
+computed once per pair when the pairs are loaded), with zero padding at the crop borders that the full map
 does not have (a known mismatch). ``pen_weight`` adds the mean depth (mm)
 inside the head of the generated strands' points (the low-frequency strands,
 grown from the dense roots; head SDF), so that the weights learn to avoid
@@ -55,7 +56,14 @@ from torch.nn import functional as F
 from tqdm import tqdm
 
 from prior import GroomfitError
-from prior.densify import ROOT_OFFSET, _minimal_rotations, neighbours
+from prior.densify import (
+    ROOT_OFFSET,
+    GuideMap,
+    _minimal_rotations,
+    guide_clearance,
+    neighbours,
+    transported_neighbours,
+)
 from prior.freq_code import NUM_SEGMENTS
 from prior.head import DENSE_RES, GUIDE_RES, template_head
 from prior.refine import CLEARANCE
@@ -153,6 +161,36 @@ class Pair:
     truth: torch.Tensor  # (D, C) float32 metres
     truth_present: torch.Tensor  # (D,) bool
     guides: torch.Tensor  # (T, 100, 3)
+    # densify's clearance lift of the transported neighbours, as code changes
+    # (the codes are linear): row of lift_codes per (texel, corner), -1 = not lifted
+    lift_index: torch.Tensor | None = None  # (D, 4) long
+    lift_codes: torch.Tensor | None = None  # (M, C) float32 metres
+
+
+def training_pair(guides: torch.Tensor, present: torch.Tensor, truth: torch.Tensor,
+              truth_present: torch.Tensor, bands: int, head=None) -> Pair:  # fmt: skip
+    """A training :class:`Pair` with the clearance lift that :func:`prior.densify.upsample`
+    applies to each transported neighbour (``keep_clearance``), precomputed once."""
+    head = head or template_head()
+    nb = neighbours(DENSE_RES, head)
+    gmap = GuideMap(guides, present)
+    floor = guide_clearance(gmap, head)
+    index = torch.full((len(nb), 4), -1, dtype=torch.long)
+    codes, rows = [], 0
+    for s in range(0, len(nb), 4096):
+        sel = torch.arange(s, min(s + 4096, len(nb)))
+        plain = transported_neighbours(gmap, nb, sel, "scalp", None, head)
+        lift = transported_neighbours(gmap, nb, sel, "scalp", floor, head) - plain
+        moved = (lift.abs().amax((-2, -1)) > 0) & (nb.index[sel] >= 0)
+        moved &= present[nb.index[sel].clamp(min=0)]
+        n = int(moved.sum())
+        if n:  # (an empty FFT is an error in MKL)
+            index[s : s + len(sel)][moved] = torch.arange(rows, rows + n)
+            codes.append(low_frequency_code(lift[moved], bands))
+            rows += n
+    guide_codes = low_frequency_code(guides, bands)
+    lift_codes = torch.cat(codes) if codes else guide_codes.new_zeros(0, guide_codes.shape[-1])
+    return Pair(guide_codes, present, truth, truth_present, guides, index, lift_codes)
 
 
 def load_pair(path: Path, bands: int) -> Pair:
@@ -161,11 +199,11 @@ def load_pair(path: Path, bands: int) -> Pair:
             raise GroomfitError(f"{path}: pairs of another version; delete the pairs folder")
         guides = torch.from_numpy(z["guides"])
         truth = torch.from_numpy(z["truth_codes"].astype(np.float32))
-        pair = Pair(low_frequency_code(guides, bands), torch.from_numpy(z["present"]),
-                    truth, torch.from_numpy(z["truth_present"]), guides)  # fmt: skip
-    if truth.shape[-1] != pair.codes.shape[-1]:
+        present = torch.from_numpy(z["present"])
+        truth_present = torch.from_numpy(z["truth_present"])
+    if truth.shape[-1] != low_frequency_code(guides[:1], bands).shape[-1]:
         raise GroomfitError(f"{path}: pairs were made with another number of bands")
-    return pair
+    return training_pair(guides, present, truth, truth_present, bands)
 
 
 # --------------------------------------------------------------------------- model + losses
@@ -301,7 +339,8 @@ def scalp_frame_neighbours(pair: Pair, nb, sel: torch.Tensor):
     """:func:`prior.upsampler.neighbour_features` of the dense texels ``sel`` with
     each neighbour's code turned as densification turns its strand (scalp
     frame: the minimal rotation of the guide's scalp normal onto the dense
-    texel's; the codes are linear per axis, so the rotation acts on their xyz)."""
+    texel's; the codes are linear per axis, so the rotation acts on their xyz)
+    and lifted as densification lifts it (``pair.lift_codes``, when set)."""
     x, here, _ = neighbour_features(pair.codes[None], pair.present[None], nb.index[sel],
                                     nb.weights[sel])  # fmt: skip
     idx = nb.index[sel].clamp(min=0)
@@ -309,6 +348,10 @@ def scalp_frame_neighbours(pair: Pair, nb, sel: torch.Tensor):
     c = x.shape[-1]
     xs = x.reshape(1, len(sel), 4, NUM_SEGMENTS, 3, c // (NUM_SEGMENTS * 3))
     x = torch.einsum("dkij,bdksjf->bdksif", rot, xs).reshape(1, len(sel), 4, c)
+    if pair.lift_index is not None:
+        row = pair.lift_index[sel]
+        lifted = row >= 0
+        x[0][lifted] += pair.lift_codes[row[lifted]]
     bil = nb.weights[sel] * here[0]
     bil = bil / bil.sum(-1, keepdim=True).clamp(min=1e-12)
     return x, here, torch.einsum("dk,bdkc->bdc", bil, x)
@@ -407,8 +450,11 @@ def train_upsampler(
         torch.distributed.barrier()
     train_paths = [p for p, _, _ in pair_paths(folder, "train", per_category, categories)]
     test_paths = [p for p, _, _ in pair_paths(folder, "test", test_per_category, categories)]
-    train = [load_pair(p, cfg.bands) for p in train_paths]
-    test = [load_pair(p, cfg.bands) for p in test_paths]
+    # loading computes each pair's clearance lift (~1-2 s a pair on one core)
+    bar = tqdm(train_paths + test_paths, desc="pairs (load)", unit="groom", file=sys.stderr,
+               disable=rank != 0)  # fmt: skip
+    loaded = [load_pair(p, cfg.bands) for p in bar]
+    train, test = loaded[: len(train_paths)], loaded[len(train_paths) :]
     model = UpsamplerGAN(cfg, loss)
     fit_code_statistics(model.generator, train)
     nb = neighbours(DENSE_RES)

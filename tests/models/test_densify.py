@@ -69,7 +69,7 @@ def test_constant_field_is_reproduced_exactly_in_the_global_frame(nb, guide_root
     shape = wavy_at_root(wavy())
     guides = roots[:, None] + shape[None]  # every guide the same shape
     for method in ("nearest", "bilinear"):
-        dense = upsample(guides, method=method, frame="global")
+        dense = upsample(guides, method=method, frame="global", keep_clearance=False)
         assert len(dense) == len(nb)
         expected_root = nb.roots + ROOT_OFFSET * nb.normals
         assert torch.allclose(dense.points[:, 0], expected_root, atol=1e-6)
@@ -83,9 +83,13 @@ def test_constant_field_along_the_normals_is_reproduced_in_the_scalp_frame(nb, g
     s = torch.linspace(0, 0.05, 100)
     guides = roots[:, None] + normals[:, None] * s[None, :, None]  # straight out of the scalp
     for method in ("nearest", "bilinear"):
-        dense = upsample(guides, method=method, frame="scalp")
+        dense = upsample(guides, method=method, frame="scalp", keep_clearance=False)
         expected = nb.normals[:, None] * s[None, :, None]
         assert torch.allclose(dense.points - dense.points[:, :1], expected, atol=1e-5)
+        # copies as high above the scalp as their guides: the lift only moves them by
+        # the 4 mm SDF grid's interpolation error
+        lifted = upsample(guides, method=method, frame="scalp")
+        assert torch.allclose(lifted.points - lifted.points[:, :1], expected, atol=1e-3)
     # in the global frame a nearest copy keeps the guide's direction instead
     dense = upsample(guides, method="nearest", frame="global")
     off = (dense.points[:, -1] - dense.points[:, 0]) / 0.05
@@ -98,7 +102,7 @@ def test_bilinear_of_two_neighbouring_guides_lies_between_them(nb, guide_roots):
     a, b = wavy_at_root(wavy(phase=0.0)), wavy_at_root(wavy(length=0.2, phase=2.0))
     left = torch.from_numpy(texels[:, 1] < 16)
     guides = roots[:, None] + torch.where(left[:, None, None], a[None], b[None])
-    dense = upsample(guides, method="bilinear", frame="global")
+    dense = upsample(guides, method="bilinear", frame="global", keep_clearance=False)
     # dense texels strictly between guide columns 15 and 16, all four neighbours on the scalp
     gx = nb.uv[:, 0] * 32 - 0.5
     sel = (gx > 15) & (gx < 16) & (nb.index >= 0).all(1)
@@ -112,7 +116,7 @@ def test_bilinear_of_two_neighbouring_guides_lies_between_them(nb, guide_roots):
     tt = t[:, 0, 0]
     assert ((da < db) == (tt < 0.5)).all()
     # nearest takes one of the two
-    near = upsample(guides, method="nearest", frame="global")
+    near = upsample(guides, method="nearest", frame="global", keep_clearance=False)
     nd = near.points[sel] - near.points[sel][:, :1]
     is_a = (nd - a).abs().amax((1, 2)) < 1e-6
     is_b = (nd - b).abs().amax((1, 2)) < 1e-6
@@ -189,9 +193,9 @@ def test_combine_is_the_plug_in_point_for_a_learned_weight_map(nb, guide_roots):
     w[0, 4] = 1.0
     w[1, 0] = 1.0  # everything on corner 0
     out = combine(w, guides[None].expand(2, -1, -1, -1), present[None].expand(2, -1),
-                  frame="global")  # fmt: skip
+                  frame="global", keep_clearance=False)  # fmt: skip
     assert isinstance(out, list) and len(out) == 2 and len(out[0]) == len(out[1])
-    bil = upsample(guides, present, frame="global")
+    bil = upsample(guides, present, frame="global", keep_clearance=False)
     assert torch.allclose(out[0].points, bil.points, atol=1e-6)
     h, w = DENSE_RES
     kept = torch.zeros(DENSE_RES, dtype=torch.bool)  # the dense texels that grew a strand
@@ -301,3 +305,55 @@ def test_cli_sample_densify_writes_a_full_groom(tmp_path, capsys):
     assert summary["seed"] == 3 and "decode" in summary["seconds"]
     assert summary["penetration_permille_after"] == 0.0
     assert len(read_curves(out)) == summary["strands"]
+
+
+def test_transported_copies_keep_their_guides_clearance(nb, head):
+    """A bun's guides hug the scalp: copied a guide texel away they cut into the
+    head unless each copy is lifted to its guide's height above the scalp."""
+    from prior.densify import CLEARANCE_CAP, guide_clearance, transported_neighbours
+    from prior.refine import penetration_permille
+    from prior.synth import generate
+
+    g = generate("bun", 1_000_001, roots="guide", head=head)
+    assert penetration_permille(g.strands.points, head, per="strand") == 0.0
+    lifted = upsample(g.strands, texels=g.texels, method="nearest", head=head)
+    plain = upsample(g.strands, texels=g.texels, method="nearest", head=head, keep_clearance=False)
+    assert penetration_permille(plain, head, per="strand") > 20.0
+    assert penetration_permille(lifted, head, per="strand") == 0.0
+    assert torch.equal(lifted.points[:, 0], plain.points[:, 0])  # roots never move
+
+    gmap = guide_map(g.strands, texels=g.texels, head=head)
+    floor = guide_clearance(gmap, head)
+    assert float(floor.max()) <= CLEARANCE_CAP
+    sel = torch.arange(0, len(nb), 7)
+    x0 = transported_neighbours(gmap, nb, sel, "scalp", None, head)
+    x1 = transported_neighbours(gmap, nb, sel, "scalp", floor, head)
+    base = (nb.roots[sel] + ROOT_OFFSET * nb.normals[sel])[:, None, None]
+    moved = (x1 - x0).norm(dim=-1) > 0  # (n, 4, 100)
+    assert bool(moved.any()) and not bool(moved[..., 0].any())
+    want = floor[nb.index[sel].clamp(min=0)]
+    # only the points below their floor move, and they end up near it (one step on a 4 mm grid)
+    assert bool((head.sdf(x0 + base)[moved] < want[moved]).all())
+    assert float((want - head.sdf(x1 + base))[moved].max()) < 1e-3
+    on = (nb.index[sel] >= 0) & gmap.present[nb.index[sel].clamp(min=0)]
+    assert not bool(moved[~on].any())  # corners off the guide scalp are not worked on
+    # copies keep their length to a few per cent (the lift moves points across the strand)
+    length = lambda x: (x[..., 1:, :] - x[..., :-1, :]).norm(dim=-1).sum(-1)  # noqa: E731
+    change = (length(x1) / length(x0) - 1.0)[on]
+    assert float(change.abs().mean()) < 0.02
+
+
+def test_cli_densify_no_lift(tmp_path, capsys):
+    guides = tmp_path / "bun.data"
+    assert main(["synth", "--category", "bun", "--seed", "1000001", "--roots", "guide",
+                 "-o", str(guides)]) == 0  # fmt: skip
+    quick = ["--method", "nearest", "--duplicates", "1", "--wisps", "0", "--noise", "0",
+             "--no-penetration", "--json", "-o", str(tmp_path / "d.ply")]  # fmt: skip
+    before = {}
+    for flags in ([], ["--no-lift"]):
+        capsys.readouterr()
+        assert main(["densify", str(guides), *quick, *flags]) == 0
+        summary = json.loads(capsys.readouterr().out)
+        assert summary["lift"] == (not flags)
+        before[bool(flags)] = summary["penetration_strand_permille_before"]
+    assert before[False] == 0.0 and before[True] > 20.0

@@ -63,7 +63,7 @@ def test_blended_codes_are_the_codes_of_combined_strands(groom):
 
     gmap = guide_map(groom.strands, texels=groom.texels)
     w = torch.rand(5, *DENSE_RES, generator=torch.Generator().manual_seed(0)) * 0.5
-    dense = combine(w, groom.strands, texels=groom.texels, frame="global")
+    dense = combine(w, groom.strands, texels=groom.texels, frame="global", keep_clearance=False)
     codes = low_frequency_code(gmap.strands)[None]
     x, here, bil = neighbour_features(codes, gmap.present[None], nb.index, nb.weights)
     mine = blend_codes(nb.gather(w[None]), x, here, bil)[0]
@@ -72,16 +72,20 @@ def test_blended_codes_are_the_codes_of_combined_strands(groom):
     torch.testing.assert_close(mine[rows], low_frequency_code(dense.points), atol=2e-6, rtol=1e-4)
 
 
-def test_scalp_frame_codes_are_the_codes_of_densified_strands(groom):
-    """Training blends the neighbours turned into the scalp frame: the codes it
-    makes equal those of prior.densify.combine's strands in that frame."""
+@pytest.mark.parametrize("category", ["centre_part", "bun"])
+def test_scalp_frame_codes_are_the_codes_of_densified_strands(category):
+    """Training blends the neighbours turned into the scalp frame and lifted to
+    their guides' clearance: the codes it makes equal those of
+    prior.densify.combine's strands (a bun's scalp-hugging guides are lifted a lot)."""
     from prior.densify import guide_map
-    from prior.train.upsampler import Pair, scalp_frame_neighbours
+    from prior.train.upsampler import scalp_frame_neighbours, training_pair
 
+    groom = generate(category, 1_000_000, roots="guide")
     nb = neighbours(DENSE_RES)
     gmap = guide_map(groom.strands, texels=groom.texels)
-    codes = low_frequency_code(gmap.strands)
-    pair = Pair(codes, gmap.present, codes[:0], torch.zeros(0, dtype=torch.bool), gmap.strands)
+    pair = training_pair(gmap.strands, gmap.present, torch.zeros(0, 144),
+                         torch.zeros(0, dtype=torch.bool), bands=8)  # fmt: skip
+    assert pair.lift_codes.shape[0] > 100 and (pair.lift_index >= 0).sum() == len(pair.lift_codes)
     w = torch.rand(5, *DENSE_RES, generator=torch.Generator().manual_seed(1)) * 0.5
     dense = combine(w, groom.strands, texels=groom.texels, frame="scalp")
     x, here, bil = scalp_frame_neighbours(pair, nb, torch.arange(len(nb)))
@@ -89,6 +93,8 @@ def test_scalp_frame_codes_are_the_codes_of_densified_strands(groom):
     lookup = {tuple(t): i for i, t in enumerate(nb.uv.numpy().round(6).tolist())}
     rows = [lookup[tuple(t)] for t in dense.root_uv.numpy().round(6).tolist()]
     torch.testing.assert_close(mine[rows], low_frequency_code(dense.points), atol=2e-6, rtol=1e-4)
+    unlifted = combine(w, groom.strands, texels=groom.texels, frame="scalp", keep_clearance=False)
+    assert (low_frequency_code(unlifted.points) - mine[rows]).abs().max() > 1e-3
     glob = combine(w, groom.strands, texels=groom.texels, frame="global")
     assert (low_frequency_code(glob.points) - mine[rows]).abs().max() > 1e-3  # frames differ
 
@@ -119,13 +125,19 @@ def test_training_crops_hold_the_full_maps_values(groom):
     """crop_maps puts each texel's features, neighbour codes ((4, C) layout),
     blend and truth where the full dense map has them."""
     from prior.densify import guide_map
-    from prior.train.upsampler import Pair, crop_maps, fit_code_statistics, scalp_frame_neighbours
+    from prior.train.upsampler import (
+        crop_maps,
+        fit_code_statistics,
+        scalp_frame_neighbours,
+        training_pair,
+    )
 
     nb = neighbours(DENSE_RES)
     gmap = guide_map(groom.strands, texels=groom.texels)
     codes = low_frequency_code(gmap.strands)
     truth = torch.randn(len(nb), codes.shape[-1])
-    pair = Pair(codes, gmap.present, truth, torch.ones(len(nb), dtype=torch.bool), gmap.strands)
+    pair = training_pair(gmap.strands, gmap.present, truth, torch.ones(len(nb), dtype=torch.bool),
+                         bands=8)  # fmt: skip
     up = Upsampler(UpsamplerConfig(width=4, kernel=3))
     fit_code_statistics(up, [pair])
     r0, c0, size = 80, 100, (32, 48)
@@ -303,3 +315,19 @@ def test_code_offsets_inverts_the_code():
     torch.testing.assert_close(code_offsets(full), s - s[:, :1], atol=1e-6, rtol=1e-4)
     low = code_offsets(low_frequency_code(s))  # bands >= 8 dropped: close, not equal
     assert 0 < (low - (s - s[:, :1])).norm(dim=-1).mean() < 2e-3
+
+
+def test_training_pair_of_guides_that_need_no_lift():
+    """Guides standing straight off the scalp: no transported copy sinks below its
+    guide's clearance, so the pair has no lift (and building it does not fail)."""
+    from prior.head import GUIDE_RES, template_head
+    from prior.train.upsampler import training_pair
+
+    scalp = template_head().scalp(GUIDE_RES)
+    pos = torch.from_numpy(scalp.positions[scalp.mask]).float()
+    nrm = torch.from_numpy(scalp.normals[scalp.mask]).float()
+    guides = pos[:, None] + nrm[:, None] * torch.linspace(0.01, 0.05, 100)[None, :, None]
+    guides[:, 0] = pos
+    pair = training_pair(guides, torch.ones(len(pos), dtype=torch.bool), torch.zeros(0, 144),
+                         torch.zeros(0, dtype=torch.bool), bands=8)  # fmt: skip
+    assert pair.lift_codes.shape == (0, 144) and bool((pair.lift_index == -1).all())

@@ -137,7 +137,7 @@ def test_bilinear_guides_match_densify_upsample():
     present[::7] = False
     interp = BilinearGuides(present, (48, 64))
     ours = interp(g.strands[0])
-    ref = upsample(g.strands[0], present, resolution=(48, 64)).points
+    ref = upsample(g.strands[0], present, resolution=(48, 64), keep_clearance=False).points
     assert ours.shape == ref.shape
     assert torch.allclose(ours, ref, atol=1e-5)
     x = g.strands[0].clone().requires_grad_(True)
