@@ -49,7 +49,7 @@ VARIANTS = (  # (method, frame, keep_clearance); the first two and neural are th
 SHORT = {"nearest": "NN", "bilinear": "BL", "neural": "neural"}
 
 
-def key(method: str, frame: str, lift: bool) -> str:
+def variant_key(method: str, frame: str, lift: bool) -> str:
     return f"{method}_{frame}" + ("" if lift else "_nolift")
 
 
@@ -132,14 +132,14 @@ def main(categories: list[str], seeds: int, gt: bool, out: Path | None) -> dict:
             for method, frame, lift in VARIANTS:
                 dense = upsample(g.strands, method=method, frame=frame, keep_clearance=lift,
                                  head=head)  # fmt: skip
-                k = key(method, frame, lift)
+                k = variant_key(method, frame, lift)
                 row[f"{k}_vertex"] = penetration_permille(dense, head)
                 row[f"{k}_strand"] = penetration_permille(dense, head, per="strand")
                 if truth is not None:
                     row[f"{k}_err_mm"] = texel_error_mm(dense, truth)
             rows.append(row)
             print(f"{name:18s} {seed}: " + "  ".join(
-                f"{label(*v)} {row[key(*v) + '_vertex']:.2f}/{row[key(*v) + '_strand']:.1f}"
+                f"{label(*v)} {row[variant_key(*v) + '_vertex']:.2f}/{row[variant_key(*v) + '_strand']:.1f}"
                 for v in VARIANTS), flush=True)  # fmt: skip
     if out:
         out.write_text(report_markdown(timing, rows, gt, seeds))
@@ -195,7 +195,7 @@ def report_markdown(timing: list[dict], rows: list[dict], gt: bool, seeds: int) 
         ),  # fmt: skip
         "",
     ]
-    keys = [key(*v) for v in VARIANTS]
+    keys = [variant_key(*v) for v in VARIANTS]
     head_cols = ["category"] + [f"{label(*v)} ‰ v / s" for v in VARIANTS]
     if gt:
         head_cols += ["truth ‰ v / s"] + [f"{label(*v)} err mm" for v in VARIANTS]

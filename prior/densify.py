@@ -424,7 +424,8 @@ def transported_neighbours(
     if frame not in FRAMES:
         raise ValueError(f"frame must be one of {', '.join(FRAMES)}, not {frame!r}")
     idx = nb.index[sel].clamp(min=0)
-    x = gmap.strands[idx] - gmap.strands[idx][:, :, :1]  # (n, 4, 100, 3)
+    x = gmap.strands[idx]
+    x = x - x[:, :, :1]  # (n, 4, 100, 3) root-relative
     if frame == "scalp":
         rot = _minimal_rotations(nb.guide_normals[idx], nb.normals[sel][:, None])
         x = torch.einsum("ckij,ckpj->ckpi", rot, x)
@@ -463,7 +464,7 @@ def _blend(
     head: TemplateHead | None = None,
 ) -> torch.Tensor:
     """Dense strands ``(K, 100, 3)`` at the kept texels from per-texel weights ``(D, 5)``."""
-    if frame not in FRAMES:
+    if frame not in FRAMES:  # checked here too: a groom without strands never transports
         raise ValueError(f"frame must be one of {', '.join(FRAMES)}, not {frame!r}")
     head = head or template_head()
     sel = torch.nonzero(keep)[:, 0]

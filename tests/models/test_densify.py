@@ -357,3 +357,10 @@ def test_cli_densify_no_lift(tmp_path, capsys):
         assert summary["lift"] == (not flags)
         before[bool(flags)] = summary["penetration_strand_permille_before"]
     assert before[False] == 0.0 and before[True] > 20.0
+
+
+def test_unknown_frame_is_refused(guide_roots):
+    roots, normals, _ = guide_roots
+    guides = roots[:, None] + normals[:, None] * torch.linspace(0, 0.05, 100)[None, :, None]
+    with pytest.raises(ValueError, match="frame must be one of"):
+        upsample(guides, frame="tangent")
