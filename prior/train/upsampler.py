@@ -32,10 +32,11 @@ through detached parameters, so each network only follows its own loss; the
 shared loop clips their gradients together), at a fixed learning rate (the
 paper's 1e-4 by default; the shipped run used 5e-4). Training runs on random
 crops in densification's scalp frame (each neighbour's code turned from its
-guide's scalp normal to the dense texel's and lifted to its guide's clearance,
-as :func:`prior.densify.upsample` turns and lifts the strands; the lifts are
-computed once per pair when the pairs are loaded), with zero padding at the crop borders that the full map
-does not have (a known mismatch). ``pen_weight`` adds the mean depth (mm)
+guide's scalp normal to the dense texel's and lifted to its guide's
+clearance, as :func:`prior.densify.upsample` turns and lifts the strands;
+the lifts are computed once per pair when the pairs are loaded), with zero
+padding at the crop borders that the full map does not have (a known
+mismatch). ``pen_weight`` adds the mean depth (mm)
 inside the head of the generated strands' points (the low-frequency strands,
 grown from the dense roots; head SDF), so that the weights learn to avoid
 the blends that cut into the head (paper Table 4's penetration rate).
@@ -181,8 +182,7 @@ def training_pair(guides: torch.Tensor, present: torch.Tensor, truth: torch.Tens
         sel = torch.arange(s, min(s + 4096, len(nb)))
         plain = transported_neighbours(gmap, nb, sel, "scalp", None, head)
         lift = transported_neighbours(gmap, nb, sel, "scalp", floor, head) - plain
-        moved = (lift.abs().amax((-2, -1)) > 0) & (nb.index[sel] >= 0)
-        moved &= present[nb.index[sel].clamp(min=0)]
+        moved = lift.abs().amax((-2, -1)) > 0  # (n, 4); never an unused corner
         n = int(moved.sum())
         if n:  # (an empty FFT is an error in MKL)
             index[s : s + len(sel)][moved] = torch.arange(rows, rows + n)
