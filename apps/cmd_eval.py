@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from prior import GroomfitError
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser(
@@ -24,6 +26,11 @@ def add_parser(sub) -> None:
         "--grooms", type=Path, nargs="+", help="groom files to evaluate the strand-VAE on"
     )
     q.add_argument("--data", type=Path, help="dataset folder whose test split to use")
+    q.add_argument(
+        "--smooth", action="store_true",
+        help="with --grooms: resample each curve along the Catmull-Rom spline through its "
+        "vertices instead of its straight segments (for coarse curves, e.g. 21 vertices)",
+    )  # fmt: skip
     q.add_argument(
         "--per-category", type=int, default=10, help="held-out grooms per category (default 10)"
     )
@@ -68,11 +75,16 @@ def run(args) -> int:
     from prior.model import GroomPrior
 
     prior = GroomPrior.load(args.weights)
+    if args.smooth and not args.grooms:
+        raise GroomfitError("--smooth resamples --grooms files; give --grooms")
     if args.grooms:
         from prior.formats import read_curves
         from prior.strands import Strands
 
-        strands = [Strands.from_curves(read_curves(p)).points.numpy() for p in args.grooms]
+        strands = [
+            Strands.from_curves(read_curves(p), smooth=args.smooth).points.numpy()
+            for p in args.grooms
+        ]
         metrics = strand_vae_metrics(prior, strands)
         metrics["grooms"] = len(strands)
         metrics["strands"] = int(sum(len(s) for s in strands))
@@ -105,7 +117,6 @@ def _upsampler_metrics(per_category: int) -> dict:
 
 
 def run_recon(args) -> int:
-    from prior import GroomfitError
     from prior.formats import read_curves
     from prior.strands import resample_polylines
     from recon.metrics import scores

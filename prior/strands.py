@@ -25,6 +25,17 @@ NUM_POINTS = 100
 """Points per strand after resampling (paper: N_s = 100)."""
 
 
+def _checked_polylines(points, counts) -> tuple[np.ndarray, np.ndarray]:
+    """``(P, 3)`` float64 points and ``(N,)`` int64 counts, or ValueError."""
+    points = np.asarray(points, dtype=np.float64)
+    counts = np.asarray(counts, dtype=np.int64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"points must be (P, 3), got {points.shape}")
+    if counts.ndim != 1 or (counts < 1).any() or counts.sum() != len(points):
+        raise ValueError("counts must be >= 1 and sum to len(points)")
+    return points, counts
+
+
 def resample_polylines(
     points: np.ndarray,
     counts: np.ndarray,
@@ -46,12 +57,7 @@ def resample_polylines(
         vertex and the last point its last vertex. A polyline of zero length
         (or of one vertex) becomes ``num_points`` copies of its first vertex.
     """
-    points = np.asarray(points, dtype=np.float64)
-    counts = np.asarray(counts, dtype=np.int64)
-    if points.ndim != 2 or points.shape[1] != 3:
-        raise ValueError(f"points must be (P, 3), got {points.shape}")
-    if counts.ndim != 1 or (counts < 1).any() or counts.sum() != len(points):
-        raise ValueError("counts must be >= 1 and sum to len(points)")
+    points, counts = _checked_polylines(points, counts)
     if num_points < 2:
         raise ValueError("num_points must be >= 2")
     n = len(counts)
@@ -92,6 +98,79 @@ def resample_polylines(
 
     vals = None if values is None else lerp(np.asarray(values, dtype=np.float64))
     return lerp(points), vals
+
+
+def catmull_rom_polylines(
+    points: np.ndarray,
+    counts: np.ndarray,
+    samples_per_segment: int = 16,
+    values: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Densify ragged polylines along a centripetal Catmull-Rom spline through their vertices.
+
+    A coarse polyline (a 21-vertex strand with five vertices per wave) is the
+    control polygon of a smooth curve in most DCC tools; resampling its
+    straight segments puts corners into the strand. This samples the
+    centripetal spline (alpha = 0.5: no cusps or self-loops within a segment)
+    ``samples_per_segment`` times per segment; the ends are extended by
+    reflecting the neighbouring vertex. Every input vertex is kept, so
+    :func:`resample_polylines` of the result keeps roots and tips.
+
+    Args:
+        points: ``(P, 3)`` concatenated vertices; counts: ``(N,)`` vertices per polyline.
+        values: optional ``(P,)`` or ``(P, C)`` per-vertex values, interpolated linearly.
+
+    Returns:
+        ``(P', 3)`` points, ``(N,)`` counts (``(c - 1) * samples_per_segment + 1``;
+        polylines of fewer than 3 vertices are returned unchanged) and the values.
+    """
+    points, counts = _checked_polylines(points, counts)
+    if samples_per_segment < 1:
+        raise ValueError("samples_per_segment must be >= 1")
+    vals = None if values is None else np.asarray(values, dtype=np.float64)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+    out_counts = np.where(counts >= 3, (counts - 1) * samples_per_segment + 1, counts)
+    out_starts = np.concatenate([[0], np.cumsum(out_counts)[:-1]]).astype(np.int64)
+    out = np.zeros((int(out_counts.sum()), 3))
+    out_vals = None if vals is None else np.zeros((len(out),) + vals.shape[1:])
+    u = np.arange(samples_per_segment) / samples_per_segment  # (S,) within a segment
+    for c in np.unique(counts):
+        rows = np.flatnonzero(counts == c)
+        idx = starts[rows, None] + np.arange(c)[None]  # (R, c)
+        dst = out_starts[rows, None] + np.arange(out_counts[rows[0]])[None]
+        if c < 3:
+            out[dst] = points[idx]
+            if vals is not None:
+                out_vals[dst] = vals[idx]
+            continue
+        p = points[idx]  # (R, c, 3)
+        ext = np.concatenate([2 * p[:, :1] - p[:, 1:2], p, 2 * p[:, -1:] - p[:, -2:-1]], axis=1)
+        dt = np.sqrt(np.linalg.norm(np.diff(ext, axis=1), axis=-1))  # (R, c+1) centripetal
+        dt = np.maximum(dt, 1e-9)
+        t = np.concatenate([np.zeros((len(rows), 1)), np.cumsum(dt, axis=1)], axis=1)
+        # segment k runs from vertex k to k+1, controls ext[k..k+3] at knots t[k..k+3]
+        k = np.arange(c - 1)
+        t0, t1, t2, t3 = (t[:, k + j][..., None] for j in range(4))  # (R, c-1, 1)
+        q0, q1, q2, q3 = (ext[:, k + j][..., None, :] for j in range(4))  # (R, c-1, 1, 3)
+        tt = t1 + (t2 - t1) * u  # (R, c-1, S)
+
+        def mix(a, b, ta, tb, tt=tt):
+            w = ((tt - ta) / (tb - ta))[..., None]
+            return (1 - w) * a + w * b
+
+        a1, a2, a3 = mix(q0, q1, t0, t1), mix(q1, q2, t1, t2), mix(q2, q3, t2, t3)
+        b1, b2 = mix(a1, a2, t0, t2), mix(a2, a3, t1, t3)
+        curve = mix(b1, b2, t1, t2).reshape(len(rows), -1, 3)
+        out[dst] = np.concatenate([curve, p[:, -1:]], axis=1)
+        if vals is not None:
+            v = vals[idx]
+            lo, hi = v[:, :-1], v[:, 1:]
+            uu = u.reshape((1, 1, -1) + (1,) * (v.ndim - 2))
+            seg = (1 - uu) * lo[:, :, None] + uu * hi[:, :, None]
+            out_vals[dst] = np.concatenate(
+                [seg.reshape((len(rows), -1) + v.shape[2:]), v[:, -1:]], axis=1
+            )
+    return out, out_counts, out_vals
 
 
 @dataclass
@@ -274,13 +353,22 @@ class Strands:
         )
 
     @classmethod
-    def from_curves(cls, curves: Curves, num_points: int | None = NUM_POINTS) -> Strands:
+    def from_curves(
+        cls, curves: Curves, num_points: int | None = NUM_POINTS, smooth: bool = False
+    ) -> Strands:
         """Uniform strands from ragged curves.
 
         With ``num_points=None`` the curves must all have the same vertex count
         and are taken as they are (no resampling); otherwise every curve is
-        resampled by arc length to ``num_points`` points.
+        resampled by arc length to ``num_points`` points: along its straight
+        segments, or with ``smooth`` along the Catmull-Rom spline through its
+        vertices (:func:`catmull_rom_polylines`).
         """
+        if smooth and num_points is not None:
+            pts, counts, widths = catmull_rom_polylines(
+                curves.points, curves.counts, values=curves.widths
+            )
+            curves = replace(curves, points=pts, counts=counts, widths=widths)
         if num_points is None:
             count = curves.uniform_count()
             if count is None:

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from prior.strands import Curves, Strands, resample_polylines
+from prior.strands import Curves, Strands, catmull_rom_polylines, resample_polylines
 from tests.conftest import random_curves
 
 
@@ -113,3 +113,48 @@ def test_curves_cat_and_transform():
     t = a.transformed(100.0, (1, 2, 3))
     np.testing.assert_allclose(t.points, a.points * 100 + [1, 2, 3], rtol=1e-6)
     np.testing.assert_allclose(t.widths, a.widths * 100, rtol=1e-6)
+
+
+def _helix(n: int, turns: float = 4.0, radius: float = 0.004, length: float = 0.2):
+    t = np.linspace(0.0, 1.0, n)
+    a = 2 * np.pi * turns * t
+    return np.stack([radius * np.cos(a), -length * t, radius * np.sin(a)], -1)
+
+
+def test_catmull_rom_passes_through_the_vertices_and_follows_a_helix_better_than_lines():
+    coarse = _helix(21)  # five vertices per turn, like the real harolongo groom
+    pts, counts, _ = catmull_rom_polylines(coarse, np.array([21]), samples_per_segment=8)
+    assert counts.tolist() == [161] and len(pts) == 161
+    np.testing.assert_allclose(pts[::8], coarse, atol=1e-12)
+
+    def radial_error(p):  # mean distance from the helix's cylinder, metres
+        return np.abs(np.hypot(p[:, 0], p[:, 2]) - 0.004).mean()
+
+    linear = resample_polylines(coarse, np.array([21]), 161)[0][0]
+    assert radial_error(pts) < 0.3 * radial_error(linear)  # 0.13 mm against 0.49 mm
+    smooth = Strands.from_curves(Curves(coarse, [21]), smooth=True).points[0].double().numpy()
+    np.testing.assert_allclose(smooth[[0, -1]], coarse[[0, -1]], atol=1e-6)
+    assert radial_error(smooth) < 0.5 * radial_error(linear)
+
+
+def test_catmull_rom_on_ragged_short_and_repeated_vertices():
+    a, b = _helix(7), np.array([[0, 0, 0], [0, -0.01, 0.0]])
+    c = np.array([[0, 0, 0], [0, 0, 0], [0, -0.01, 0], [0, -0.02, 0.001]])  # a repeated vertex
+    pts, counts, widths = catmull_rom_polylines(
+        np.concatenate([a, b, c]), np.array([7, 2, 4]), 4, values=np.arange(13.0)
+    )
+    assert counts.tolist() == [25, 2, 13] and np.isfinite(pts).all()
+    np.testing.assert_allclose(pts[25:27], b)  # two vertices: the segment itself
+    np.testing.assert_allclose(widths[:25:4], np.arange(7.0))  # values interpolate linearly
+    np.testing.assert_allclose(widths[1], 0.25)
+    # a straight polyline stays on its line
+    line = np.linspace([0, 0, 0], [0, -0.3, 0], 5)
+    straight = catmull_rom_polylines(line, np.array([5]), 5)[0]
+    np.testing.assert_allclose(straight[:, [0, 2]], 0.0, atol=1e-12)
+    assert np.all(np.diff(straight[:, 1]) < 0)
+
+
+@pytest.mark.parametrize("counts, samples", [([3], 0), ([2], 4), ([0, 4], 4)])
+def test_catmull_rom_rejects_bad_input(counts, samples):
+    with pytest.raises(ValueError):
+        catmull_rom_polylines(np.zeros((4, 3)), np.array(counts), samples)
