@@ -79,6 +79,16 @@ def add_parser(sub) -> None:
         help="evaluations without improvement before lr x0.1 (default 4; upsampler: no decay)",
     )
     p.add_argument(
+        "--decay-at", type=int, nargs="+", metavar="STEP",
+        help="lr x0.1 at these steps instead of on plateaus (reruns then take the same "
+        "path on any machine)",
+    )  # fmt: skip
+    p.add_argument(
+        "--local-weight",
+        type=float,
+        help="strand-VAE: weight of the segment-vector loss (mm; 0 = off)",
+    )
+    p.add_argument(
         "--position-weight",
         type=float,
         help="strand-VAE: weight of the position loss (0 = paper loss)",
@@ -111,7 +121,9 @@ def run(args) -> int:
     loop = LoopConfig(lr=1e-3 if args.lr is None else args.lr, max_steps=args.max_steps,
                       max_minutes=args.max_minutes, eval_every=args.eval_every,
                       plateau_patience=4 if args.patience is None else args.patience,
-                      seed=args.seed)  # fmt: skip
+                      decay_at=tuple(args.decay_at or ()), seed=args.seed)  # fmt: skip
+    if args.decay_at and args.patience is not None:
+        raise GroomfitError("--patience is for the plateau schedule; drop it with --decay-at")
     if args.network == "strand-vae":
         from prior.strand_vae import StrandVAEConfig
         from prior.train.strand_vae import train_strand_vae
@@ -121,6 +133,8 @@ def run(args) -> int:
             cfg.hidden = args.hidden
         if args.position_weight is not None:
             cfg.position_weight = args.position_weight
+        if args.local_weight is not None:
+            cfg.local_weight = args.local_weight
         model, state = train_strand_vae(
             args.data, args.output, cfg, loop, batch=args.batch or 2048, resume=args.resume
         )

@@ -24,7 +24,12 @@ Deviations from the paper, each switchable in :class:`StrandVAEConfig`:
   +-1), which a plain regression of (|F|, cos, sin) cannot follow;
 * an auxiliary L1 loss on the decoded strand positions (mm) is added to the
   paper's amplitude / amplitude-weighted-phase / KL loss (Eq. 1-3), because
-  the positional error is what the metric and the reconstruction care about.
+  the positional error is what the metric and the reconstruction care about;
+* so is the error of the decoded segment vectors (mm, the paper's local
+  error, weight 3): without it the curls of long ringlets came out as
+  smooth spirals (local error 3.6 mm on long_curly). In 2,500-step pilots
+  it lowered the held-out local error from 0.57 to 0.26 mm (weight 1) and
+  the positional error with it (docs/prior.md).
 """
 
 from __future__ import annotations
@@ -53,6 +58,7 @@ class StrandVAEConfig:
     kl_weight: float = 1e-4  # lambda_KL^s (paper Eq. 1)
     position_weight: float = 0.02  # weight of the decoded-position L1 (mm); 0 = paper loss
     net_weight: float = 1.0  # weight of the L1 in the standardised network space; 0 = paper loss
+    local_weight: float = 3.0  # weight of the segment-vector error (mm); 0 = off; frequency only
     amplitude_scale: float = 1000.0  # amplitudes enter the losses in mm
     cartesian: bool = True  # network in/out as (Re, Im); False: the raw 459 code (paper)
     representation: str = "frequency"  # or "spatial": root-relative points (paper's ablation)
@@ -312,11 +318,16 @@ def strand_vae_loss(
     loss_p = (w * phase).sum(-1).mean() / (fc.NUM_SEGMENTS * 3)
     out = {"amplitude": loss_a, "phase": loss_p, "kl": kl}
     total = loss_a + loss_p + cfg.kl_weight * kl
-    if cfg.position_weight > 0:
+    if cfg.position_weight > 0 or cfg.local_weight > 0:
         zero = torch.zeros(code.shape[:-1] + (3,), dtype=code.dtype, device=code.device)
-        pos = (fc.decode(code_hat, zero) - fc.decode(code, zero)).norm(dim=-1).mean() * 1000.0
+        pred, gt = fc.decode(code_hat, zero), fc.decode(code, zero)
+        pos = (pred - gt).norm(dim=-1).mean() * 1000.0
         out["position_mm"] = pos
         total = total + cfg.position_weight * pos
+        if cfg.local_weight > 0:
+            # the local metric (paper Sec. 4.2): error of the segment vectors
+            out["local_mm"] = (pred.diff(dim=-2) - gt.diff(dim=-2)).norm(dim=-1).mean() * 1000.0
+            total = total + cfg.local_weight * out["local_mm"]
     if cfg.net_weight > 0 and model is not None:
         to_net = model._to_net
         net = ((to_net(code_hat) - to_net(code)) / model.code_std).abs().mean()

@@ -277,6 +277,18 @@ def _long_wavy(p, seed):
     )  # fmt: skip
 
 
+def _shoulder_wavy(p, seed):
+    # loose spiral waves, a few turns per strand (like the real harolongo groom)
+    return Style(
+        length=jittered(p["length"], 0.05, seed),
+        comb=parted(p["part"], down=0.8, back=0.25),
+        lift=0.2, gravity=14.0, clearance=0.004, volume=p["volume"],
+        curl_radius=p["curl_radius"], curl_pitch=p["curl_pitch"], curl_start=0.03,
+        curl_growth=0.2, pitch_growth=0.2, clump_size=0.05, clump_strength=0.4,
+        jitter=0.1, frizz=0.001, variation=0.1,
+    )  # fmt: skip
+
+
 def _long_curly(p, seed):
     return Style(
         length=jittered(p["length"], 0.12, seed),
@@ -511,6 +523,7 @@ _RECIPES = [
     Recipe("shoulder_straight", "straight, shoulder length", {"length": (0.22, 0.32), "part": (-0.04, 0.04), "volume": (0.008, 0.018), "jitter": (0.03, 0.12)}, _shoulder_straight),
     Recipe("long_straight", "straight, past the shoulders", {"length": (0.42, 0.62), "part": (-0.04, 0.04), "volume": (0.008, 0.018), "jitter": (0.03, 0.12)}, _long_straight),
     Recipe("long_wavy", "long with loose waves", {"length": (0.38, 0.58), "part": (-0.04, 0.04), "wave": (0.005, 0.012), "wave_period": (0.07, 0.12), "clumping": (0.3, 0.7)}, _long_wavy),
+    Recipe("shoulder_wavy", "shoulder length, loose spiral waves", {"length": (0.2, 0.3), "part": (-0.04, 0.04), "volume": (0.006, 0.016), "curl_radius": (0.003, 0.006), "curl_pitch": (0.045, 0.075)}, _shoulder_wavy),
     Recipe("long_curly", "long ringlet curls", {"length": (0.28, 0.45), "curl_radius": (0.008, 0.015), "curl_pitch": (0.03, 0.055), "volume": (0.015, 0.03)}, _long_curly),
     Recipe("afro", "coily hair grown out into a round shape", {"radius": (0.15, 0.21), "curl_radius": (0.003, 0.006), "curl_pitch": (0.008, 0.014), "droop": (0.0, 3.0), "frizz": (0.001, 0.004)}, _afro),
     Recipe("side_part", "medium length, deep side parting", {"top": (0.1, 0.18), "sides": (0.06, 0.12), "part": (0.025, 0.05), "volume": (0.006, 0.016)}, _side_part),

@@ -1,7 +1,12 @@
 """What every training run shares: the step loop, named-dict checkpoints with
 ``--resume``, CSV/JSON logs, a loss-curve PNG, Adam with plateau decay (paper
-Sec. 4.1: lr 1e-3, x0.1 when the loss stops improving, stop at 1e-6), and
-multi-process training under ``torchrun`` (DDP; gloo on CPU, NCCL on GPUs).
+Sec. 4.1: lr 1e-3, x0.1 when the loss stops improving, stop at 1e-6) or with
+x0.1 drops at fixed steps (``decay_at``), and multi-process training under
+``torchrun`` (DDP; gloo on CPU, NCCL on GPUs).
+
+The plateau schedule follows a noisy held-out error, so where it drops the
+rate depends on that noise; fixed drops and a step budget (``max_steps``
+with no ``max_minutes``) make a rerun take the same path on any machine.
 
 Only rank 0 writes files. Checkpoints are plain dicts of tensors and numbers
 loaded with ``weights_only=True``; shipped weights are safetensors
@@ -36,6 +41,7 @@ class LoopConfig:
     lr: float = 1e-3
     min_lr: float = 1e-6  # training stops when the plateau schedule goes below this
     plateau_patience: int = 4  # evaluations without improvement before lr x 0.1
+    decay_at: tuple[int, ...] = ()  # steps where lr x 0.1; replaces the plateau schedule
     max_steps: int = 20000
     max_minutes: float = 0.0  # wall-clock budget; 0 = none
     eval_every: int = 250
@@ -156,9 +162,16 @@ def run_loop(
     rank, world = distributed()
     out_dir.mkdir(parents=True, exist_ok=True)
     ddp = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
+    if list(loop.decay_at) != sorted(set(loop.decay_at)) or any(s <= 0 for s in loop.decay_at):
+        raise GroomfitError(f"decay steps must be increasing and positive, got {loop.decay_at}")
     opt = torch.optim.Adam(model.parameters(), lr=loop.lr)
-    sched = torch.optim.lr_scheduler.ReduceLROnPlateau(
-        opt, factor=0.1, patience=loop.plateau_patience
+    fixed = bool(loop.decay_at)
+    sched = (
+        torch.optim.lr_scheduler.MultiStepLR(opt, list(loop.decay_at), gamma=0.1)
+        if fixed
+        else torch.optim.lr_scheduler.ReduceLROnPlateau(
+            opt, factor=0.1, patience=loop.plateau_patience
+        )
     )
     state = {"step": 0, "best_val": math.inf, "best_metrics": {}, "history": [], "seconds": 0.0}
     ckpt = out_dir / "checkpoint.pt"
@@ -173,6 +186,12 @@ def run_loop(
         ):
             raise GroomfitError(
                 f"{ckpt}: was made by another kind or configuration of run; use a new -o"
+            )
+        saved_decay = tuple(saved["config"].get("loop", {}).get("decay_at", ()))
+        if saved_decay != tuple(loop.decay_at):
+            raise GroomfitError(
+                f"{ckpt}: was trained with lr drops at {list(saved_decay) or 'plateaus'}, "
+                f"not {list(loop.decay_at) or 'plateaus'}; keep the schedule or use a new -o"
             )
         model.load_state_dict(saved["model"])
         opt.load_state_dict(saved["optimizer"])
@@ -201,6 +220,8 @@ def run_loop(
         torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
         opt.step()
         state["step"] += 1
+        if fixed:
+            sched.step()
         for k, v in losses.items():
             running[k] = running.get(k, 0.0) + float(v.detach())
         bar.update()
@@ -222,7 +243,8 @@ def run_loop(
             running = {}
             state["history"].append(row)
             state["seconds"] = elapsed
-            sched.step(metrics["val"])
+            if not fixed:
+                sched.step(metrics["val"])
             if metrics["val"] < state["best_val"]:
                 state["best_val"], state["best_metrics"] = metrics["val"], metrics
                 save(out_dir / "best.pt")

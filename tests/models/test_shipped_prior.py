@@ -82,7 +82,9 @@ def test_eval_prior_heldout_keys(capsys):
     for k in ("strand_vae_pos_err_mm", "strand_vae_loc_err_mm", "hairstyle_vae_pos_err_mm",
               "hairstyle_vae_loc_err_mm", "baldness_iou", "messiness_rel_mm"):  # fmt: skip
         assert np.isfinite(m[k]), k
-    assert m["grooms"] == 27
+    from prior.synth import RECIPES
+
+    assert m["grooms"] == len(RECIPES)
 
 
 def test_eval_prior_reports_the_upsamplers_penetration(capsys, monkeypatch):
@@ -105,3 +107,22 @@ def test_interpolate_rejects_grooms_off_the_template_head(real_dev, tmp_path, ca
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "not on the template head" in err
     assert main(["interpolate", "seed:x", "seed:2", "-o", str(tmp_path / "i")]) == 2
+
+
+def test_eval_prior_smooth_reads_coarse_curves_as_splines(tmp_path, capsys, head):
+    from prior.formats import write_curves
+    from prior.strands import Curves, resample_polylines
+    from prior.synth import generate
+
+    # a synthetic wavy groom stored as 21-vertex polylines, like harolongo.data
+    pts = generate("shoulder_wavy", 1, roots=300, head=head).strands.points.numpy()
+    coarse = resample_polylines(pts.reshape(-1, 3), np.full(len(pts), 100), 21)[0]
+    path = tmp_path / "coarse.ply"
+    write_curves(path, Curves(coarse.reshape(-1, 3), np.full(len(pts), 21)))
+    errors = {}
+    for extra in ([], ["--smooth"]):
+        assert main(["eval", "prior", "--grooms", str(path), "--json", *extra]) == 0
+        errors[bool(extra)] = json.loads(capsys.readouterr().out)["strand_vae_pos_err_mm"]
+    # the straight segments' corners are what the strand-VAE cannot represent
+    assert errors[True] < 0.8 * errors[False]
+    assert main(["eval", "prior", "--smooth"]) == 2

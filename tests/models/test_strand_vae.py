@@ -51,7 +51,10 @@ def test_loss_is_zero_for_a_perfect_reconstruction():
 
 def test_a_few_steps_reduce_the_loss():
     torch.manual_seed(0)
-    _, code = _codes(256)
+    # smooth random strands: a random walk's segments are noise no latent can learn
+    g = torch.Generator().manual_seed(0)
+    pts = (torch.randn(256, 100, 3, generator=g).cumsum(1) * 3e-4).cumsum(1)
+    code = fc.encode(pts - pts[:, :1])
     m = StrandVAE(TINY)
     m.set_normalisation(code)
     opt = torch.optim.Adam(m.parameters(), 1e-3)

@@ -164,3 +164,48 @@ def test_spatial_strand_vae_and_freq_pca_train_on_the_same_data(tiny_data, tmp_p
 
     with pytest.raises(GroomfitError, match="not a 'freq-pca'"):
         load_freq_pca(sv / "model.safetensors")
+
+
+def test_fixed_decay_drops_the_rate_at_its_steps_and_resumes_only_with_them(tiny_data, tmp_path,
+                                                                            capsys):  # fmt: skip
+    run, full = tmp_path / "r", tmp_path / "full"
+    assert _train(tiny_data, run, 6, "--decay-at", "4") == 0
+    log = json.loads((run / "log.json").read_text())
+    # the rate logged at step 3 is the first one; the drop happens after step 4
+    assert [(r["step"], r["lr"]) for r in log] == [(3, 1e-3), (6, pytest.approx(1e-4))]
+    assert _train(tiny_data, run, 9, "--resume") == 2  # plateau schedule on a fixed-decay run
+    assert "lr drops" in capsys.readouterr().err
+    assert _train(tiny_data, run, 9, "--resume", "--decay-at", "4") == 0
+    assert _train(tiny_data, full, 9, "--decay-at", "4") == 0
+    a, b = _weights(full), _weights(run)
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=1e-6)
+    for bad in (
+        ["--decay-at", "5", "3"],
+        ["--decay-at", "0"],
+        ["--decay-at", "3", "--patience", "2"],
+    ):
+        assert _train(tiny_data, tmp_path / "bad", 4, *bad) == 2
+
+
+def test_local_weight_adds_the_segment_vector_loss(tiny_data, tmp_path):
+    from prior.strand_vae import StrandVAE, StrandVAEConfig, strand_vae_loss
+
+    torch.manual_seed(0)
+    cfg = StrandVAEConfig(hidden=16, local_weight=0.5)
+    model = StrandVAE(cfg)
+    t = torch.linspace(0, 1, 100)
+    strands = torch.stack([torch.stack([0.01 * torch.sin(6 * t + k), -0.2 * t, 0 * t], -1)
+                           for k in range(4)])  # fmt: skip
+    code = model.represent(strands)
+    code_hat, mu, logvar = model(code)
+    with_local = strand_vae_loss(cfg, code_hat, code, mu, logvar, model)
+    cfg.local_weight = 0.0
+    without = strand_vae_loss(cfg, code_hat, code, mu, logvar, model)
+    assert "local_mm" not in without and with_local["local_mm"] > 0
+    zero = torch.zeros(4, 3)
+    expected = (model.strands_of(code_hat, zero).diff(dim=1)
+                - model.strands_of(code, zero).diff(dim=1)).norm(dim=-1).mean() * 1000  # fmt: skip
+    torch.testing.assert_close(with_local["local_mm"], expected, rtol=1e-4, atol=1e-6)
+    torch.testing.assert_close(with_local["total"] - without["total"], 0.5 * expected,
+                               rtol=1e-4, atol=1e-5)  # fmt: skip

@@ -55,3 +55,14 @@ def test_report_helpers(head):
         {"bob": {k: [v, v] for k, v in s.items()} | {"bald_fraction": [0, 0]}}, {"x": s}
     )
     assert "| bob |" in table and "*x* (real)" in table
+
+
+def test_shoulder_wavy_has_the_real_harolongo_grooms_waves(head):
+    # harolongo.data: median length 23.4 cm, curl radius 3.9 mm, 4 turns per strand
+    for seed in (0, 1):
+        pts = generate("shoulder_wavy", seed, roots=400, head=head).strands.points.numpy()
+        length = np.median(strand_lengths(pts))
+        r = np.median(curl_radii(pts)) * 1000
+        assert 0.19 <= length <= 0.32 and 2.5 <= r <= 5.5, (
+            f"seed {seed}: {length:.3f} m, {r:.1f} mm"
+        )
