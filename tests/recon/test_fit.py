@@ -45,7 +45,12 @@ def capture(tmp_path_factory):
 @pytest.fixture(scope="module")
 def full_run(capture, tmp_path_factory):
     out = tmp_path_factory.mktemp("fit") / "out"
-    return reconstruct(capture, out, _tiny_config(report=True, interpolate=2), progress=False)
+    # Start from the mean code: on this 96-px capture the best of a few prior
+    # samples can already sit where the drift penalty balances the image loss,
+    # and six steps then only wander around it (the candidate search is
+    # covered by the CLI tests below).
+    cfg = _tiny_config(report=True, interpolate=2, candidates=0)
+    return reconstruct(capture, out, cfg, progress=False)
 
 
 def test_reconstruct_writes_every_output(full_run):
