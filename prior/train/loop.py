@@ -48,6 +48,12 @@ class LoopConfig:
     checkpoint_every: int = 500
     seed: int = 0
 
+    def __post_init__(self) -> None:
+        # checked here, before a run loads its data
+        steps = list(self.decay_at)
+        if steps != sorted(set(steps)) or any(s <= 0 for s in steps):
+            raise GroomfitError(f"decay steps must be increasing and positive, got {steps}")
+
 
 def distributed() -> tuple[int, int]:
     """(rank, world size), initialising the process group under torchrun."""
@@ -162,8 +168,6 @@ def run_loop(
     rank, world = distributed()
     out_dir.mkdir(parents=True, exist_ok=True)
     ddp = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
-    if list(loop.decay_at) != sorted(set(loop.decay_at)) or any(s <= 0 for s in loop.decay_at):
-        raise GroomfitError(f"decay steps must be increasing and positive, got {loop.decay_at}")
     opt = torch.optim.Adam(model.parameters(), lr=loop.lr)
     fixed = bool(loop.decay_at)
     sched = (
