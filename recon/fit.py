@@ -10,7 +10,8 @@ Stages (SPEC §3.9), each checkpointed in ``OUT/checkpoints/`` so that
 2. ``hairstyle`` -- the hairstyle code h: the best of ``candidates`` prior
    samples and the encoded grooms of the procedural bank (every recipe of
    the prior's training data, see :func:`hairstyle_bank`) under the image
-   loss, then gradient descent on h.
+   loss with coverage weighted as much as spilling outside the masks
+   (``candidate_coverage_weight``), then gradient descent on h.
 3. ``strands``   -- the per-guide strand codes (the latent-map at the scalp
    texels), initialised from h's decoding; then guides whose strands fall
    mostly outside the hair masks are marked bald.
@@ -110,6 +111,10 @@ class FitConfig:
     max_image_size: int = 512  # views are downscaled so the long side fits
     candidates: int = 64  # prior samples tried as the initial h
     bank: bool = True  # also try the encoded procedural-groom bank
+    # the candidates are ranked by the objective with this coverage weight: with
+    # the fitting weight a short groom, inside every hair mask, would beat the
+    # long groom that fills them
+    candidate_coverage_weight: float = 0.2
     hairstyle_steps: int = 60
     strand_steps: int = 80  # x the prior's strand_steps_scale (the 'none' prior: 250)
     lr_hairstyle: float = 0.05  # Adam, h in standard units
@@ -162,6 +167,8 @@ class FitConfig:
         for name in ("hairstyle_steps", "strand_steps", "candidates", "dense_steps"):
             if getattr(self, name) < 0:
                 raise GroomfitError(f"{name.replace('_', '-')} must be >= 0")
+        if self.candidate_coverage_weight < 0:
+            raise GroomfitError("the candidate coverage weight must be >= 0")
         if self.max_image_size < 32:
             raise GroomfitError("max image size must be at least 32 pixels")
         if not 1 <= self.point_stride <= 33 or self.checkpoint_every < 1:
@@ -361,6 +368,18 @@ class Objective:
         terms["view_losses"] = [round(float(x), 5) for x in losses.detach()]
         terms["view_weights"] = [round(float(x), 4) for x in weights]
         return total, terms
+
+
+def candidate_score(objective: Objective, strands: torch.Tensor, present: torch.Tensor) -> float:
+    """The rank of a starting hairstyle (lower is better): ``objective`` on
+    ``strands (T, 100, 3)`` / ``present (T,)`` with coverage weighted
+    ``candidate_coverage_weight`` instead of the fitting weight, so that mask
+    left uncovered costs as much as hair outside it; ``inf`` when all bald."""
+    if not bool(present.any()):
+        return float("inf")
+    cfg = objective.cfg
+    total, terms = objective(strands, present)
+    return float(total) + (cfg.candidate_coverage_weight - cfg.coverage_weight) * terms["coverage"]
 
 
 # ----------------------------------------------------------------------------- the bank
@@ -826,23 +845,20 @@ def _reconstruct(
             with torch.no_grad():
                 for i in range(0, len(cands), 16):
                     g = prior.decode_hairstyle(cands[i : i + 16])
-                    for k in range(len(g.strands)):
-                        if not bool(g.present[k].any()):  # an all-bald candidate
-                            scores.append(float("inf"))
-                            continue
-                        scores.append(float(objective(g.strands[k], g.present[k])[0]))
+                    for s, p in zip(g.strands, g.present, strict=True):
+                        scores.append(candidate_score(objective, s, p))
             best = int(np.argmin(scores))
             u0 = cands[best][None]
             ckpt.save_tensors("hairstyle_init", {"u": u0})
             state["hairstyle_candidates"] = {
                 "tried": len(scores),
                 "best": best,
-                "best_loss": round(scores[best], 5),
+                "best_score": round(scores[best], 5),
             }
             ckpt.save_state(state)
             _log(
                 progress,
-                f"[hairstyle] best of {len(scores)} candidates: #{best}, loss {scores[best]:.4f}",
+                f"[hairstyle] best of {len(scores)} candidates: #{best}, score {scores[best]:.4f}",
             )
         else:
             u0 = init["u"].to(device)

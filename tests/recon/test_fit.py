@@ -15,8 +15,14 @@ from prior.refine import RefineConfig
 from recon.fit import (
     STAGES,
     BilinearGuides,
+    Objective,
+    _alignment,
     _Checkpoints,
     _optimise,
+    _orientations,
+    _resized_views,
+    _view_maps,
+    candidate_score,
     hairstyle_bank,
     preset_config,
     reconstruct,
@@ -183,6 +189,38 @@ def test_hairstyle_bank_is_cached(capture):
 
     assert list(cache_dir().glob("hairstyle_bank_groomgen_1_*.npy"))
     assert torch.equal(hairstyle_bank(prior, seeds_per_category=1), bank)
+
+
+def test_candidates_are_ranked_by_coverage_as_much_as_by_spill(tmp_path):
+    """Long hair: a short groom inside every mask must not beat a long one
+    that spills a little (the fitting loss alone prefers the short one)."""
+    from prior.model import GroomPrior
+    from prior.synth import generate
+    from recon.capture import load_capture
+
+    cap = load_capture(tiny_capture(tmp_path / "cap", "long_straight", 3, 1500, views=6))
+    cfg = _tiny_config(interpolate=2).validate()
+    views = _resized_views(cap, cfg.max_image_size)
+    orient = _orientations(views, tmp_path / "o", False, reuse=False)
+    align = _alignment(cap, tmp_path / "o", 0, reuse=False)
+    prior = GroomPrior.load()
+    scale = torch.as_tensor(align.per_axis_scale, dtype=torch.float32)
+    objective = Objective(_view_maps(views, orient, align, prior.head, cfg, "cpu"), scale,
+                          prior.head.sdf, cfg)  # fmt: skip
+    truth = generate("long_straight", 3, roots="guide").strands.points
+    roots = truth[:, :1]
+    spilled = torch.cat([roots, truth[:, 1:] + torch.tensor([0.05, 0.0, 0.0])], 1)  # 5 cm aside
+    short = roots + 0.3 * (truth - roots)  # 30 % of the length
+    present = torch.ones(len(truth), dtype=torch.bool)
+    loss = {k: float(objective(v, present)[0]) for k, v in
+            [("truth", truth), ("spilled", spilled), ("short", short)]}  # fmt: skip
+    score = {k: candidate_score(objective, v, present) for k, v in
+             [("truth", truth), ("spilled", spilled), ("short", short)]}  # fmt: skip
+    assert loss["short"] < loss["spilled"]  # the bias the ranking corrects
+    assert score["truth"] < score["spilled"] < score["short"]
+    assert candidate_score(objective, truth, torch.zeros_like(present)) == float("inf")
+    with pytest.raises(GroomfitError, match="coverage weight"):
+        _tiny_config(candidate_coverage_weight=-1.0)
 
 
 def test_bad_inputs(tmp_path, capture):
