@@ -60,7 +60,7 @@ def score_scene(scene, prior, cfg, scene_root: Path, work: Path) -> list[dict]:
     codes = torch.cat([prior.hairstyle_candidates(cfg.seed, cfg.candidates),
                        torch.zeros(1, prior.hairstyle_size), bank])  # fmt: skip
     names = candidate_names(len(bank), cfg.candidates)
-    truth = guides_at_texels(prior, Strands.from_curves(bench._scene_groom(scene), 100).points)
+    truth = guides_at_texels(prior, Strands.from_curves(bench.scene_groom(scene), 100).points)
     rows = []
     with torch.no_grad():
         decoded = prior.decode_hairstyle(codes)

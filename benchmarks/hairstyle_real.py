@@ -74,7 +74,7 @@ def main(synthetic_seed: int = 5, weights: str | None = None) -> list[tuple[str,
     for scene in bench.SCENES:
         if scene.groom_file is None:
             continue
-        groom = bench._scene_groom(scene)  # on the template head
+        groom = bench.scene_groom(scene)  # on the template head
         rows.append((scene.name, round_trip(prior, Strands.from_curves(groom, 100).points)))
     for category in SYNTHETIC:
         strands = generate(category, synthetic_seed, roots="dense").strands.points

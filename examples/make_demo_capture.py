@@ -15,8 +15,8 @@ silhouette is clear from every side.
 What the script does (it needs ``../shared/data/real-dev``, or ``--real-dev``):
 
 1. reads the groom and its head mesh the way the benchmark's ``harolongo``
-   scene does (:func:`recon.bench._scene_groom`: the mesh scaled by
-   :func:`recon.bench._mesh_scale`), registers it onto the template head with
+   scene does (:func:`recon.bench.scene_groom`: the mesh scaled by
+   :func:`recon.bench.mesh_scale`), registers it onto the template head with
    :func:`recon.bench.register_real_groom` and keeps at most ``max_strands``
    strands (seeded; harolongo has fewer, so all of them);
 2. renders it with :func:`recon.render.render_capture` in the random
@@ -83,11 +83,11 @@ def registered_groom(real_dev: Path, seed: int = 0):
     from prior import GroomfitError
     from prior.formats import read_curves
     from prior.formats.mesh import read_mesh
-    from recon.bench import _mesh_scale, register_real_groom
+    from recon.bench import mesh_scale, register_real_groom
 
     groom = read_curves(real_dev / GROOM_FILE)
     head = read_mesh(real_dev / HEAD_FILE)
-    head.apply_scale(_mesh_scale(groom, head))
+    head.apply_scale(mesh_scale(groom, head))
     moved, matrix = register_real_groom(groom, head, seed)
     # both heads face +z: a registration that turns the face more than 45 degrees
     # away (align_head sometimes lands on the back-to-front solution) is wrong

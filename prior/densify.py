@@ -365,7 +365,7 @@ def guide_map(
     return GuideMap(strands, mask)
 
 
-def _minimal_rotations(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+def minimal_rotations(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """``(..., 3, 3)`` rotations taking unit vectors ``a (..., 3)`` to ``b (..., 3)``
     about ``a x b`` (Rodrigues; a and b are never opposite on one scalp)."""
     v = torch.cross(a, b, dim=-1)
@@ -427,7 +427,7 @@ def transported_neighbours(
     x = gmap.strands[idx]
     x = x - x[:, :, :1]  # (n, 4, 100, 3) root-relative
     if frame == "scalp":
-        rot = _minimal_rotations(nb.guide_normals[idx], nb.normals[sel][:, None])
+        rot = minimal_rotations(nb.guide_normals[idx], nb.normals[sel][:, None])
         x = torch.einsum("ckij,ckpj->ckpi", rot, x)
     if floor is None:
         return x

@@ -46,6 +46,8 @@ __all__ = [
     "prior_figure",
     "priors_markdown",
     "register_real_groom",
+    "scene_groom",
+    "mesh_scale",
     "build_scene",
     "run_method",
     "run_bench",
@@ -134,7 +136,7 @@ def register_real_groom(groom: Curves, head_mesh, seed: int = 0) -> tuple[Curves
     return moved, alignment.matrix
 
 
-def _scene_groom(scene: BenchScene) -> Curves:
+def scene_groom(scene: BenchScene) -> Curves:
     from prior.formats import read_curves
 
     if scene.category is not None:
@@ -148,12 +150,12 @@ def _scene_groom(scene: BenchScene) -> Curves:
 
     groom = read_curves(root / scene.groom_file)
     head = read_mesh(root / scene.head_file)
-    head.apply_scale(_mesh_scale(groom, head))
+    head.apply_scale(mesh_scale(groom, head))
     moved, _ = register_real_groom(groom, head)
     return moved
 
 
-def _mesh_scale(groom: Curves, head) -> float:
+def mesh_scale(groom: Curves, head) -> float:
     """Head meshes come in their file's units; grooms are read in metres. Pick
     the power of ten that makes the head as large as the groom's root cloud."""
     roots = groom.points[groom.offsets[:-1]]
@@ -179,7 +181,7 @@ def build_scene(scene: BenchScene, root: Path, cfg=None, *, progress: bool = Fal
     stamp = out / "gt" / "bench_key.txt"
     if stamp.is_file() and stamp.read_text().strip() == key:
         return out
-    groom = _scene_groom(scene)
+    groom = scene_groom(scene)
     render_capture(groom, out, cfg, progress=progress)
     stamp.write_text(key + "\n")
     return out

@@ -49,7 +49,7 @@ import cv2
 import numpy as np
 
 from prior import GroomfitError
-from recon.camera import _MODEL_LAYOUT
+from recon.camera import MODEL_LAYOUT
 from recon.capture import IMAGE_EXTENSIONS
 from recon.distortion import SUPPORTED_MODELS
 
@@ -236,7 +236,7 @@ def _colmap_log(level: int):
 def _camera_params(model: str, size: tuple[int, int], intrinsics: Sequence[float]) -> list[float]:
     """COLMAP parameters (half-pixel principal point) of the known camera
     ``intrinsics`` for photos of ``size`` ``(height, width)``."""
-    nf, ne = _MODEL_LAYOUT[model]
+    nf, ne = MODEL_LAYOUT[model]
     h, w = size
     fx, fy, cx, cy, *extra = (float(v) for v in intrinsics)
     if len(extra) not in (0, ne):
@@ -266,7 +266,7 @@ def _pin_cameras(
     """Write the known intrinsics into the database cameras, marked as a prior."""
     import pycolmap
 
-    nf, _ = _MODEL_LAYOUT[model]
+    nf, _ = MODEL_LAYOUT[model]
     db = pycolmap.Database.open(str(database))
     try:
         for cam in db.read_all_cameras():
@@ -350,7 +350,7 @@ def calibrate(
     if camera_model is None:
         camera_model = "PINHOLE" if intrinsics is not None else "SIMPLE_RADIAL"
     camera_model = str(camera_model).upper()
-    if camera_model not in SUPPORTED_MODELS or camera_model not in _MODEL_LAYOUT:
+    if camera_model not in SUPPORTED_MODELS or camera_model not in MODEL_LAYOUT:
         raise GroomfitError(
             f"unknown camera model {camera_model!r}; choose one of {', '.join(SUPPORTED_MODELS)}"
         )

@@ -27,6 +27,7 @@ from prior import GroomfitError
 
 __all__ = [
     "Camera",
+    "MODEL_LAYOUT",
     "look_at",
     "orbit_cameras",
     "project_pinhole",
@@ -37,7 +38,7 @@ __all__ = [
 
 # COLMAP parameter layout: (number of focal values, number of extra params).
 # Focal values: 1 = shared f, 2 = fx, fy; principal point always follows.
-_MODEL_LAYOUT = {
+MODEL_LAYOUT = {
     "SIMPLE_PINHOLE": (1, 0),
     "PINHOLE": (2, 0),
     "SIMPLE_RADIAL": (1, 1),
@@ -94,12 +95,12 @@ class Camera:
             raise GroomfitError(f"camera {self.name!r}: pose or intrinsics are not finite")
         if abs(np.linalg.det(R) - 1.0) > 1e-3 or not np.allclose(R @ R.T, np.eye(3), atol=1e-3):
             raise GroomfitError(f"camera {self.name!r}: R is not a rotation matrix")
-        if self.model not in _MODEL_LAYOUT:
+        if self.model not in MODEL_LAYOUT:
             raise GroomfitError(f"camera {self.name!r}: unknown camera model {self.model!r}")
-        if len(self.dist) != _MODEL_LAYOUT[self.model][1]:
+        if len(self.dist) != MODEL_LAYOUT[self.model][1]:
             raise GroomfitError(
                 f"camera {self.name!r}: model {self.model} takes "
-                f"{_MODEL_LAYOUT[self.model][1]} distortion parameters, got {len(self.dist)}"
+                f"{MODEL_LAYOUT[self.model][1]} distortion parameters, got {len(self.dist)}"
             )
         if self.height <= 0 or self.width <= 0:
             raise GroomfitError(f"camera {self.name!r}: bad image size {self.height}x{self.width}")
@@ -248,7 +249,7 @@ def to_pycolmap(camera: Camera, camera_id: int):
     half-pixel convention)."""
     import pycolmap
 
-    nf, _ = _MODEL_LAYOUT[camera.model]
+    nf, _ = MODEL_LAYOUT[camera.model]
     fx, fy = camera.K[0, 0], camera.K[1, 1]
     cx, cy = camera.K[0, 2] + 0.5, camera.K[1, 2] + 0.5
     focal = [fx] if nf == 1 else [fx, fy]
@@ -265,9 +266,9 @@ def to_pycolmap(camera: Camera, camera_id: int):
 def from_pycolmap(cam, name: str, cam_from_world) -> Camera:
     """A :class:`Camera` from a ``pycolmap.Camera`` and its ``Rigid3d`` pose."""
     model = cam.model.name if hasattr(cam.model, "name") else str(cam.model)
-    if model not in _MODEL_LAYOUT:
+    if model not in MODEL_LAYOUT:
         raise GroomfitError(f"image {name!r}: unsupported COLMAP camera model {model}")
-    nf, ne = _MODEL_LAYOUT[model]
+    nf, ne = MODEL_LAYOUT[model]
     p = np.asarray(cam.params, dtype=np.float64)
     fx = p[0]
     fy = p[1] if nf == 2 else p[0]

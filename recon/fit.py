@@ -257,7 +257,7 @@ class BilinearGuides:
     """
 
     def __init__(self, present: torch.Tensor, resolution=(48, 64), head=None) -> None:
-        from prior.densify import ROOT_OFFSET, _minimal_rotations, neighbours
+        from prior.densify import ROOT_OFFSET, minimal_rotations, neighbours
 
         nb = neighbours(tuple(resolution), head)
         dev = present.device
@@ -269,7 +269,7 @@ class BilinearGuides:
         w = nb.weights[keep] * here[keep]
         self.weights = (w / w.sum(1, keepdim=True).clamp(min=1e-12)).to(dev)
         self.index = idx[keep].to(dev)
-        self.rot = _minimal_rotations(nb.guide_normals[idx[keep]], nb.normals[keep][:, None]).to(
+        self.rot = minimal_rotations(nb.guide_normals[idx[keep]], nb.normals[keep][:, None]).to(
             dev
         )
         self.base = (nb.roots[keep] + ROOT_OFFSET * nb.normals[keep]).to(dev)

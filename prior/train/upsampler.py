@@ -60,7 +60,7 @@ from prior import GroomfitError
 from prior.densify import (
     ROOT_OFFSET,
     GuideMap,
-    _minimal_rotations,
+    minimal_rotations,
     guide_clearance,
     neighbours,
     transported_neighbours,
@@ -344,7 +344,7 @@ def scalp_frame_neighbours(pair: Pair, nb, sel: torch.Tensor):
     x, here, _ = neighbour_features(pair.codes[None], pair.present[None], nb.index[sel],
                                     nb.weights[sel])  # fmt: skip
     idx = nb.index[sel].clamp(min=0)
-    rot = _minimal_rotations(nb.guide_normals[idx], nb.normals[sel][:, None])  # (n, 4, 3, 3)
+    rot = minimal_rotations(nb.guide_normals[idx], nb.normals[sel][:, None])  # (n, 4, 3, 3)
     c = x.shape[-1]
     xs = x.reshape(1, len(sel), 4, NUM_SEGMENTS, 3, c // (NUM_SEGMENTS * 3))
     x = torch.einsum("dkij,bdksjf->bdksif", rot, xs).reshape(1, len(sel), 4, c)
