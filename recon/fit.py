@@ -269,9 +269,7 @@ class BilinearGuides:
         w = nb.weights[keep] * here[keep]
         self.weights = (w / w.sum(1, keepdim=True).clamp(min=1e-12)).to(dev)
         self.index = idx[keep].to(dev)
-        self.rot = minimal_rotations(nb.guide_normals[idx[keep]], nb.normals[keep][:, None]).to(
-            dev
-        )
+        self.rot = minimal_rotations(nb.guide_normals[idx[keep]], nb.normals[keep][:, None]).to(dev)
         self.base = (nb.roots[keep] + ROOT_OFFSET * nb.normals[keep]).to(dev)
 
     def __len__(self) -> int:

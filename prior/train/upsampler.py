@@ -60,8 +60,8 @@ from prior import GroomfitError
 from prior.densify import (
     ROOT_OFFSET,
     GuideMap,
-    minimal_rotations,
     guide_clearance,
+    minimal_rotations,
     neighbours,
     transported_neighbours,
 )
