@@ -4,7 +4,6 @@ turns user errors into one line on stderr and exit code 2."""
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 from importlib.metadata import PackageNotFoundError, version
@@ -32,6 +31,7 @@ from apps import (
     cmd_synth,
     cmd_train,
 )
+from apps.output import print_json  # noqa: F401  TEMPORARY, for cmd_demo/cmd_reconstruct
 from prior import GroomfitError
 
 COMMANDS = (
@@ -70,11 +70,6 @@ def build_parser() -> argparse.ArgumentParser:
     for module in COMMANDS:
         module.add_parser(sub)
     return parser
-
-
-def print_json(payload: dict) -> None:
-    """Print a command's numbers as one JSON object (snake_case keys, units in names)."""
-    print(json.dumps(payload, indent=2, sort_keys=True))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -56,7 +56,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from apps.cli import print_json
+    from apps.output import print_json
     from prior.head import cache_dir
     from recon.bench import SCENES, method_names, results_markdown, run_bench
     from recon.render import RenderConfig
@@ -104,7 +104,7 @@ def _cores() -> int:
 
 
 def _run_priors(args) -> int:
-    from apps.cli import print_json
+    from apps.output import print_json
     from prior.evaluate import hairstyle_metrics, heldout_split
     from prior.head import cache_dir
     from prior.registry import load_prior, prior_names

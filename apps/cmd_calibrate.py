@@ -68,7 +68,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from apps.cli import print_json
+    from apps.output import print_json
     from recon.calibrate import calibrate, parse_intrinsics
 
     if args.focal is not None and args.intrinsics is not None:

@@ -31,7 +31,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from apps.cli import print_json
+    from apps.output import print_json
 
     curves, scale, how = read_curves_with_units(args.input, units=args.from_units)
     names = {v: k for k, v in UNIT_SCALE.items()}

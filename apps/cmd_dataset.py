@@ -37,7 +37,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from apps.cli import print_json
+    from apps.output import print_json
     from prior import GroomfitError
     from prior.synth import RECIPES
     from prior.synth.dataset import build_dataset

@@ -189,7 +189,7 @@ def densify(gmap, args, cfg, head=None) -> tuple:
 
 def write_and_report(groom, summary: dict, args, t0: float) -> None:
     """Write the dense groom and print the summary (JSON with ``--json``)."""
-    from apps.cli import print_json
+    from apps.output import print_json
     from prior.formats import write_curves
 
     t = time.perf_counter()

@@ -142,7 +142,7 @@ def run_recon(args) -> int:
 
 def _report(metrics: dict, as_json: bool) -> None:
     """Print ``metrics`` as JSON or as ``key: value`` lines."""
-    from apps.cli import print_json
+    from apps.output import print_json
 
     if as_json:
         print_json(metrics)

@@ -36,7 +36,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from apps.cli import print_json
+    from apps.output import print_json
 
     out: Path = args.output
     if out.suffix.lower() not in MESH_EXTENSIONS:

@@ -40,7 +40,7 @@ def run(args) -> int:
     import numpy as np
     import torch
 
-    from apps.cli import print_json
+    from apps.output import print_json
     from recon.capture import load_capture
     from recon.orientation import (
         CONFIDENT,

@@ -42,7 +42,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from apps.cli import print_json
+    from apps.output import print_json
     from recon.render import RenderConfig, random_similarity, render_capture
 
     if args.views < 1:

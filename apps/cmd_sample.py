@@ -124,7 +124,7 @@ def run_sample(args) -> int:
 
     import torch
 
-    from apps.cli import print_json
+    from apps.output import print_json
     from prior.formats import write_curves
     from prior.model import GroomPrior
 

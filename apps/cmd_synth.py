@@ -83,7 +83,7 @@ def _params(items: list[str]) -> dict[str, float]:
 
 
 def run(args) -> int:
-    from apps.cli import print_json
+    from apps.output import print_json
     from prior.synth import RECIPES
 
     if args.list:

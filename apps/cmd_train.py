@@ -169,7 +169,7 @@ def run(args) -> int:
 
 def _report(info: dict, args, summary: str) -> int:
     """Print the exported run's metadata (``--json``) or a two-line summary."""
-    from apps.cli import print_json
+    from apps.output import print_json
 
     if args.json:
         print_json(info)
