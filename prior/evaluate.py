@@ -8,9 +8,14 @@ import numpy as np
 import torch
 
 from prior.eval_metrics import per_groom_mean
+from prior.hairstyle_vae import HairstyleVAE
+from prior.latent_maps import MapData, map_data_from_split, scalp_mask
 from prior.model import GroomPrior
+from prior.strand_vae import StrandVAE
 from prior.synth import RECIPES
 from prior.synth.dataset import SplitData, load_split, split_seeds
+
+BALD_THRESHOLD = 0.8  # baldness IoU threshold (paper Sec. 4.2)
 
 
 def heldout_split(per_category: int = 10, data_dir: str | Path | None = None) -> SplitData:
@@ -63,10 +68,45 @@ def strand_vae_metrics(prior: GroomPrior, strands: list[np.ndarray]) -> dict[str
 
 
 @torch.no_grad()
+def evaluate_hairstyle_vae(
+    model: HairstyleVAE, strand_vae: StrandVAE, data: MapData
+) -> dict[str, float]:
+    """Guide errors (mm), baldness IoU at 0.8 and relative messiness on ``data`` (unmirrored grooms)."""
+    from prior.eval_metrics import strand_errors_mm
+    from prior.groom_stats import messiness
+
+    model.eval()
+    scalp = scalp_mask()
+    d = data.split
+    g = len(d.strands)
+    mu, _ = model.encode(data.maps[:g], data.baldness[:g], scalp)
+    m_hat, b_hat = model.decode(mu)
+    lat = m_hat[:, :, d.texels[:, 0], d.texels[:, 1]].transpose(1, 2)  # (G, T, 64)
+    roots = torch.from_numpy(d.strands[:, :, 0])
+    pred = strand_vae.decode_strands(lat, roots)
+    gt = torch.from_numpy(d.strands)
+    pos, loc = strand_errors_mm(pred, gt)
+    present = torch.from_numpy(d.present)
+    per_groom = lambda v: float(((v * present).sum(1) / present.sum(1)).mean())  # noqa: E731
+    bald_pred = torch.sigmoid(b_hat[:, 0]) > BALD_THRESHOLD
+    bald_gt = torch.from_numpy(d.baldness > 0.5)
+    on = scalp > 0
+    inter = (bald_pred & bald_gt & on).flatten(1).sum(1).float()
+    union = ((bald_pred | bald_gt) & on).flatten(1).sum(1).float()
+    iou = torch.where(union > 0, inter / union.clamp(min=1), torch.ones_like(union))
+    mess_pred = np.mean([messiness(pred[i][present[i]].numpy()) for i in range(g)])
+    mess_gt = np.mean([messiness(gt[i][present[i]].numpy()) for i in range(g)])
+    return {
+        "pos_err_mm": per_groom(pos),
+        "loc_err_mm": per_groom(loc),
+        "baldness_iou": float(iou.mean()),
+        "messiness_rel_mm": float((mess_pred - mess_gt) * 1000),
+    }
+
+
+@torch.no_grad()
 def prior_metrics(prior: GroomPrior, split: SplitData) -> dict[str, float]:
     """Strand-VAE and hairstyle-VAE metrics on a held-out split."""
-    from prior.train.hairstyle_vae import evaluate_hairstyle_vae, map_data_from_split
-
     out = strand_vae_metrics(
         prior, [split.strands[i][split.present[i]] for i in range(len(split.strands))]
     )

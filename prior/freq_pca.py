@@ -10,7 +10,7 @@ groom, ``(T * (D + 1),)``, approximated by ``H`` principal components of the
 training grooms (mirrored too); the hairstyle code ``u (H,)`` is again in
 standard units, so the Gaussian prior is ``‖u‖²``.
 
-Fitted by ``groomfit train freq-pca`` (:func:`fit_freq_pca`) on the same
+Fitted by ``groomfit train freq-pca`` (:func:`prior.train.freq_pca.fit_freq_pca`) on the same
 recipe data as the VAEs (two SVDs and the held-out evaluation: minutes on 2
 cores, see the manifest); shipped as
 ``prior/weights/freq_pca.safetensors``.
@@ -31,18 +31,9 @@ from prior.protocol import GuidePrior, Guides
 from prior.regularisers import code_prior, guide_code_regulariser
 from prior.strand_vae import cartesian_to_code, code_to_cartesian
 
-__all__ = ["FreqPCAPrior", "fit_freq_pca", "load_freq_pca", "save_freq_pca"]
+__all__ = ["FreqPCAPrior", "load_freq_pca"]
 
 WEIGHTS_FILE = "freq_pca.safetensors"
-
-
-def _pca(x: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Mean ``(F,)``, basis ``(k, F)`` (orthonormal rows) and stds ``(k,)`` of rows ``x (N, F)``."""
-    x = x.double()
-    mean = x.mean(0)
-    _, s, vh = torch.linalg.svd(x - mean, full_matrices=False)
-    k = min(k, len(s))
-    return mean.float(), vh[:k].float(), (s[:k] / max(len(x) - 1, 1) ** 0.5).float()
 
 
 class FreqPCAPrior(GuidePrior):
@@ -158,52 +149,6 @@ class FreqPCAPrior(GuidePrior):
     def initial_strands(self) -> torch.Tensor:
         u = torch.zeros(1, self.hairstyle_size, device=self.roots.device)
         return self.decode_hairstyle(u).latents[0]
-
-
-def fit_freq_pca(
-    split, components: int = 64, hairstyle_components: int = 64, max_strands: int = 200_000,
-    seed: int = 0,
-) -> dict[str, torch.Tensor]:  # fmt: skip
-    """PCA tensors from a training split (:class:`prior.synth.dataset.SplitData`):
-    the strand basis from up to ``max_strands`` present strands, the map basis
-    from every groom and its mirror."""
-    from prior.train.hairstyle_vae import mirror_split
-
-    rel = torch.from_numpy(np.ascontiguousarray(split.strands - split.strands[:, :, :1]))
-    present = torch.from_numpy(split.present)
-    flat = rel[present]
-    rng = np.random.default_rng(seed)
-    pick = np.sort(rng.choice(len(flat), min(max_strands, len(flat)), replace=False))
-    x = code_to_cartesian(fc.encode(flat[torch.from_numpy(pick)]))
-    s_mean, s_basis, s_std = _pca(x, components)
-    tensors = {"strand_mean": s_mean, "strand_basis": s_basis, "strand_std": s_std.clamp_min(1e-9)}
-    rows = []
-    for d in (split, mirror_split(split)):
-        r = torch.from_numpy(np.ascontiguousarray(d.strands - d.strands[:, :, :1]))
-        p = torch.from_numpy(d.present)
-        x = code_to_cartesian(fc.encode(r)) - s_mean
-        z = (x @ s_basis.T) / tensors["strand_std"]
-        z = z * p[..., None]
-        rows.append(torch.cat([z, (~p).float()[..., None]], -1).flatten(1))
-    m_mean, m_basis, m_std = _pca(torch.cat(rows), hairstyle_components)
-    tensors |= {"map_mean": m_mean, "map_basis": m_basis, "map_std": m_std.clamp_min(1e-9)}
-    return tensors
-
-
-def save_freq_pca(path: str | Path, tensors: dict[str, torch.Tensor], meta: dict) -> str:
-    """Write the tensors with groomfit metadata (``network: freq-pca``); returns the sha256."""
-    import json
-
-    from safetensors.torch import save_file
-
-    from prior.train.loop import sha256
-
-    save_file(
-        {k: v.contiguous() for k, v in tensors.items()},
-        str(path),
-        metadata={"groomfit": json.dumps({"network": "freq-pca", **meta})},
-    )
-    return sha256(path)
 
 
 def load_freq_pca(path: str | Path | None = None, **options) -> FreqPCAPrior:
