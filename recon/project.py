@@ -105,7 +105,7 @@ def orientation_field(theta: np.ndarray, conf: np.ndarray, mask: np.ndarray) -> 
 def head_depth(camera: Camera, vertices: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
     """``(H, W)`` depth of a mesh (``vertices (V, 3)``, ``faces (F, 3)``) seen by
     ``camera`` (inf where the mesh is not)."""
-    from recon.render import rasterize_triangles
+    from recon.raster import rasterize_triangles
 
     uv, z = project(vertices.double(), camera)
     depth, _, _ = rasterize_triangles(

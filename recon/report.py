@@ -9,7 +9,7 @@ hair mask.
 * :func:`draw_strands` -- an overlay of the visible strands on a photo.
 * :func:`strand_orientation_image` -- the strands' own 2D orientation map: the
   nearest visible segment per pixel (z-buffered with
-  :func:`recon.render.splat_polylines`) and its undirected image angle.
+  :func:`recon.raster.splat_polylines`) and its undirected image angle.
 * :func:`view_metrics` -- per view: median orientation error against the
   measured map, and the IoU / coverage / precision of the strands' footprint
   against the hair mask.
@@ -68,7 +68,7 @@ from recon.camera import Camera, look_at
 from recon.capture import View
 from recon.distortion import project
 from recon.orientation import CONFIDENT, angular_error_deg
-from recon.render import rasterize_triangles, splat_polylines
+from recon.raster import rasterize_triangles, splat_polylines
 
 __all__ = [
     "HEAD_SLACK",
@@ -332,7 +332,7 @@ def strand_orientation_image(
     """The strands' 2D orientation map.
 
     Visible segments are z-buffered as 1-pixel lines
-    (:func:`recon.render.splat_polylines`: samples at most 0.8 px apart, the
+    (:func:`recon.raster.splat_polylines`: samples at most 0.8 px apart, the
     nearest sample per pixel wins); each covered pixel takes the image angle of
     its winning segment, ``atan2(dv, du)`` folded into [0, pi).
 
