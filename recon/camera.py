@@ -5,6 +5,8 @@ Convention (SPEC §2, OpenCV): a world point ``X`` maps to camera coordinates
 the scene, +x right, +y down; pixels are ``u = fx * x/z + cx``,
 ``v = fy * y/z + cy`` with pixel *centres* at integer coordinates, so the
 top-left pixel covers ``[-0.5, 0.5]^2``. Image size is ``(height, width)``.
+The projection itself, lens distortion included, is
+:func:`recon.distortion.project` (the only one in groomfit).
 
 COLMAP puts the centre of the top-left pixel at (0.5, 0.5) instead. Every
 conversion to or from COLMAP goes through :func:`to_pycolmap` /
@@ -21,7 +23,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-import torch
 
 from prior import GroomfitError
 
@@ -30,7 +31,6 @@ __all__ = [
     "MODEL_LAYOUT",
     "look_at",
     "orbit_cameras",
-    "project_pinhole",
     "to_pycolmap",
     "from_pycolmap",
     "write_colmap",
@@ -216,32 +216,6 @@ def orbit_cameras(
             R, t = look_at(eye, target)
             cameras[i] = Camera(f"view_{i:03d}.png", K, R, t, size, size)
     return cameras  # type: ignore[return-value]
-
-
-def project_pinhole(
-    points: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Pinhole projection (no distortion), differentiable.
-
-    Args:
-        points: ``(..., 3)`` world points.
-        K, R, t: ``(3, 3)``, ``(3, 3)``, ``(3,)`` (same dtype/device as points).
-
-    Returns:
-        ``uv (..., 2)`` pixels (centres at integers) and ``depth (...)`` along
-        the optical axis; points behind the camera get depth <= 0 and their uv
-        are not meaningful.
-    """
-    if points.shape[-1] != 3:
-        raise ValueError(f"points must be (..., 3), got {tuple(points.shape)}")
-    cam = points @ R.T + t
-    z = cam[..., 2]
-    zs = torch.where(z.abs() < 1e-9, torch.full_like(z, 1e-9), z)
-    x = cam[..., 0] / zs
-    y = cam[..., 1] / zs
-    u = K[0, 0] * x + K[0, 1] * y + K[0, 2]
-    v = K[1, 1] * y + K[1, 2]
-    return torch.stack([u, v], dim=-1), z
 
 
 def to_pycolmap(camera: Camera, camera_id: int):

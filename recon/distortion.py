@@ -9,7 +9,15 @@ the middle step, written after COLMAP's ``src/colmap/sensor/models.h`` (same
 formulas, same parameter order, same small-angle branches of FOV);
 :func:`project` puts the three steps together in groomfit's pixel convention
 (pixel centres at integers, SPEC §2), so it equals COLMAP's ``img_from_cam``
-minus half a pixel.
+minus half a pixel. It is groomfit's one projection: the fit, the report
+and the synthetic-capture renderer all use it.
+kornia does not replace it: its distortion models (OpenCV's
+radial-tangential/thin-prism, Kannala-Brandt) miss COLMAP's FOV, division,
+EUCM and thin-prism fisheye models, and its pinhole ``project_points``
+multiplies by ``1/z`` where this divides by ``z`` (on the demo capture 8 % of
+the pixel coordinates change, by up to 3e-5 px in float32). Its
+``project_points_z1`` is the same division, but inf at ``z = 0`` where this
+keeps ``|z| >= 1e-9``: not worth a kornia call for one ``/``.
 
 :func:`undistortion_maps` builds ``cv2.remap`` maps from pycolmap's own
 ``cam_from_img`` / ``img_from_cam``, so undistortion works for every model

@@ -50,6 +50,7 @@ from tqdm import tqdm
 from prior import GroomfitError
 from prior.strands import Curves, Strands
 from recon.camera import Camera, orbit_cameras, write_colmap
+from recon.distortion import project
 from recon.raster import rasterize_triangles, splat_polylines
 
 __all__ = [
@@ -245,15 +246,10 @@ def make_scene(strands: torch.Tensor, head_mesh, config: RenderConfig | None = N
 # ----------------------------------------------------------------------------- views
 
 
-def _project(points: torch.Tensor, camera: Camera) -> torch.Tensor:
-    """``(..., 3)`` world -> ``(..., 3)`` (u, v, depth); pinhole cameras only."""
-    K = torch.as_tensor(camera.K, dtype=points.dtype)
-    R = torch.as_tensor(camera.R, dtype=points.dtype)
-    t = torch.as_tensor(camera.t, dtype=points.dtype)
-    cam = points @ R.T + t
-    z = cam[..., 2:3]
-    uv = (cam[..., :2] / z.clamp(min=1e-6)) @ K[:2, :2].T + K[:2, 2]
-    return torch.cat([uv, z], dim=-1)
+def _screen(points: torch.Tensor, camera: Camera) -> torch.Tensor:
+    """``(..., 3)`` world -> ``(..., 3)`` (u, v, depth) by :func:`recon.distortion.project`."""
+    uv, z = project(points, camera)
+    return torch.cat([uv, z[..., None]], dim=-1)
 
 
 def _srgb(linear: torch.Tensor) -> torch.Tensor:
@@ -274,14 +270,14 @@ def render_view(scene: Scene, camera: Camera, view_seed: int = 0) -> RenderedVie
     light = light / light.norm()
 
     # head
-    head_uvz = _project(scene.vertices, cam)
+    head_uvz = _screen(scene.vertices, cam)
     head_depth, head_face, head_bary = rasterize_triangles(
         head_uvz, scene.faces, H, W, cull_backfaces=scene.closed_head
     )
 
     # hair
     n, length, _ = scene.points.shape
-    hair_uvz = _project(scene.points, cam)
+    hair_uvz = _screen(scene.points, cam)
     winner = splat_polylines(hair_uvz, H, W, occluder=head_depth)
 
     colour = torch.empty(H * W, 3)

@@ -11,14 +11,14 @@ from recon.camera import (
     from_pycolmap,
     look_at,
     orbit_cameras,
-    project_pinhole,
     to_pycolmap,
     write_colmap,
 )
+from recon.distortion import project
 
 
 def _project(c: Camera, pts: np.ndarray) -> np.ndarray:
-    uv, _ = project_pinhole(torch.from_numpy(pts), *(torch.from_numpy(a) for a in (c.K, c.R, c.t)))
+    uv, _ = project(torch.from_numpy(pts), c)
     return uv.numpy()
 
 
