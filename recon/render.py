@@ -45,6 +45,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
+from kornia.color import linear_rgb_to_rgb
 from tqdm import tqdm
 
 from prior import GroomfitError
@@ -253,8 +254,8 @@ def _screen(points: torch.Tensor, camera: Camera) -> torch.Tensor:
 
 
 def _srgb(linear: torch.Tensor) -> torch.Tensor:
-    x = linear.clamp(0, 1)
-    return torch.where(x <= 0.0031308, 12.92 * x, 1.055 * x.pow(1 / 2.4) - 0.055)
+    """``(H, W, 3)`` linear RGB -> sRGB, clipped to [0, 1]."""
+    return linear_rgb_to_rgb(linear.clamp(0, 1).permute(2, 0, 1)).permute(1, 2, 0)
 
 
 def render_view(scene: Scene, camera: Camera, view_seed: int = 0) -> RenderedView:
