@@ -1,4 +1,4 @@
-"""Head alignment (recon/align.py): recovering a known template -> capture
+"""Head alignment (recon/align/): recovering a known template -> capture
 transform from SfM-like points, silhouettes and landmarks; the override file;
 bad input.
 
@@ -25,6 +25,7 @@ from recon.align import (
     LANDMARK_NAMES,
     HeadAlignment,
     align_head,
+    align_once,
     load_head_alignment,
     load_head_transform,
     save_head_transform,
@@ -377,17 +378,17 @@ def test_bad_override_file(tmp_path, content, message):
 
 
 def test_align_head_keeps_the_lowest_cost_of_its_restarts(monkeypatch):
-    import recon.align as al
+    from recon.align import solver
 
     costs = iter([0.8, 0.55, 0.9, 0.6])
     seeds = []
 
     def fake(seed, **kw):
         seeds.append(seed)
-        return al.HeadAlignment(np.eye(4), 1.0, np.ones(3), next(costs), "points/search")
+        return HeadAlignment(np.eye(4), 1.0, np.ones(3), next(costs), "points/search")
 
-    monkeypatch.setattr(al, "_align_once", fake)
-    best = al.align_head(points=np.zeros((30, 3)), seed=5)
+    monkeypatch.setattr(solver, "align_once", fake)
+    best = align_head(points=np.zeros((30, 3)), seed=5)
     assert best.cost == 0.55 and seeds == [5, 6, 7, 8]
 
 
@@ -398,12 +399,12 @@ def test_long_hair_points_do_not_run_away_to_a_huge_head():
     before the total scale bound; align_head then picked that one."""
     from pathlib import Path
 
-    from recon.align import _SCALE_RANGE, _align_once
+    from recon.align.solver import SCALE_RANGE
 
     pts = np.load(Path(__file__).parent / "data" / "long_wavy_sfm_points.npy").astype(np.float64)
     kw = dict(masks=None, cameras=None, landmarks=None, hair_masks=None, up=[0.0, 1.0, 0.0],
               per_axis_scale=False, head=None)  # fmt: skip
-    one = _align_once(points=pts, seed=1, **kw)
-    assert one.scale < 2.1 * _SCALE_RANGE  # the initial guess is ~2 (long hair spreads the points)
+    one = align_once(points=pts, seed=1, **kw)
+    assert one.scale < 2.1 * SCALE_RANGE  # the initial guess is ~2 (long hair spreads the points)
     a = align_head(points=pts, up=[0.0, 1.0, 0.0], seed=0)
     assert abs(a.scale - 1.0) < 0.01 and np.abs(a.matrix[:3, 3]).max() < 0.003
