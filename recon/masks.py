@@ -34,9 +34,18 @@ Method, on a copy shrunk to ``work_size`` pixels:
 from __future__ import annotations
 
 import cv2
+import kornia
 import numpy as np
+import torch
 
-__all__ = ["auto_hair_mask"]
+__all__ = ["auto_hair_mask", "close_mask"]
+
+
+def close_mask(mask: np.ndarray, size: int = 3) -> np.ndarray:
+    """Morphological closing of ``mask (H, W)`` (bool or 0/1) with a ``size x size``
+    square; pixels outside the image count for neither step. Returns ``(H, W)`` bool."""
+    t = torch.from_numpy(np.asarray(mask, dtype=np.float32))[None, None]
+    return kornia.morphology.closing(t, torch.ones(size, size))[0, 0].numpy() > 0.5
 
 
 def _largest_component(mask: np.ndarray) -> np.ndarray:
@@ -157,7 +166,7 @@ def auto_hair_mask(
     if n > 1:
         areas = stats[1:, cv2.CC_STAT_AREA]
         hair = np.isin(labels, 1 + np.flatnonzero(areas >= 0.1 * areas.max()))
-    hair = cv2.morphologyEx(hair.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
+    hair = close_mask(hair)
     if (w, h) != (W, H):
         hair = cv2.resize(hair.astype(np.float32), (W, H), interpolation=cv2.INTER_LINEAR) > 0.5
     return hair.astype(bool)
