@@ -150,7 +150,7 @@ def config_from_args(args):
 
 
 def densify(gmap, args, cfg, head=None) -> tuple:
-    """Upsample a :class:`prior.densify.GuideMap` and refine it with ``cfg``.
+    """Upsample a :class:`prior.guide_grid.GuideMap` and refine it with ``cfg``.
 
     Returns the dense :class:`Strands` and the summary dict (``strands``,
     ``guides``, ``dense_strands``, ``seconds`` per stage, penetration per mille).
@@ -213,8 +213,8 @@ def write_and_report(groom, summary: dict, args, t0: float) -> None:
 def run(args) -> int:
     import torch
 
-    from prior.densify import guide_map
     from prior.formats import read_curves
+    from prior.guide_grid import guide_map
     from prior.strands import Strands
 
     t0 = time.perf_counter()

@@ -132,7 +132,7 @@ def run_sample(args) -> int:
     prior = GroomPrior.load(args.weights)
     if args.densify:
         from apps.cmd_densify import check_output, config_from_args, densify, write_and_report
-        from prior.densify import guide_map
+        from prior.guide_grid import guide_map
 
         check_output(args.output)
         cfg = config_from_args(args)

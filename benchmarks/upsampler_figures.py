@@ -24,7 +24,8 @@ import cv2
 import numpy as np
 import torch
 
-from prior.densify import neighbours, upsample
+from prior.densify import upsample
+from prior.guide_grid import neighbours
 from prior.head import DENSE_RES, template_head
 from prior.refine import RefineConfig, inside_vertices, refine
 from prior.synth import generate

@@ -1,7 +1,7 @@
 """Neural upsampler (paper Sec. 3.4, Table 8): guides -> a 5-channel weight map.
 
 Per dense (216 x 288) scalp texel the input feature is the low-frequency
-code of its four neighbouring guides (:class:`prior.densify.Neighbours`
+code of its four neighbouring guides (:class:`prior.guide_grid.Neighbours`
 corner order), the code of their bilinear blend, the four UV distances to
 them and four presence flags (the neighbour exists and is not bald); the
 output is the weight map ``W (5, H, W)`` that :func:`prior.densify.combine`
@@ -53,6 +53,8 @@ from torch.nn import functional as F
 
 from prior import GroomfitError
 from prior.freq_code import NUM_POINTS, NUM_SEGMENTS, SEGMENT_SIZE
+from prior.guide_grid import guide_map, neighbours
+from prior.head import DENSE_RES
 
 LOW_BANDS = 8  # the paper's cut-off f_i
 CODE_CHANNELS = NUM_SEGMENTS * 3 * LOW_BANDS * 2  # 144
@@ -109,7 +111,7 @@ def neighbour_features(
     Args:
         codes: ``(B, T, C)`` guide codes (any per-strand feature, linear blends).
         present: ``(B, T)`` bool, False where bald.
-        index, weights: ``(D, 4)`` of :class:`prior.densify.Neighbours` (or of
+        index, weights: ``(D, 4)`` of :class:`prior.guide_grid.Neighbours` (or of
             a subset of its texels).
 
     Returns:
@@ -275,10 +277,7 @@ class Upsampler(nn.Module):
     def weight_map(self, guides, present: torch.Tensor | None = None, *, texels=None,
                    head=None) -> torch.Tensor:  # fmt: skip
         """The ``(5, 216, 288)`` weight map for one groom's guides (anything
-        :func:`prior.densify.guide_map` takes), for :func:`prior.densify.combine`."""
-        from prior.densify import guide_map, neighbours
-        from prior.head import DENSE_RES
-
+        :func:`prior.guide_grid.guide_map` takes), for :func:`prior.densify.combine`."""
         gmap = guide_map(guides, present, texels, head)
         nb = neighbours(DENSE_RES, head)
         dev = self.code_mean.device

@@ -57,15 +57,9 @@ from torch.nn import functional as F
 from tqdm import tqdm
 
 from prior import GroomfitError
-from prior.densify import (
-    ROOT_OFFSET,
-    GuideMap,
-    guide_clearance,
-    minimal_rotations,
-    neighbours,
-    transported_neighbours,
-)
+from prior.densify import ROOT_OFFSET, guide_clearance, minimal_rotations, transported_neighbours
 from prior.freq_code import NUM_SEGMENTS
+from prior.guide_grid import GuideMap, neighbours
 from prior.head import DENSE_RES, GUIDE_RES, template_head
 from prior.refine import CLEARANCE
 from prior.synth import RECIPES, generate

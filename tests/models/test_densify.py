@@ -8,15 +8,9 @@ import torch
 
 from apps.cli import main
 from prior import GroomfitError
-from prior.densify import (
-    ROOT_OFFSET,
-    combine,
-    guide_map,
-    method_weights,
-    neighbours,
-    upsample,
-)
+from prior.densify import ROOT_OFFSET, combine, method_weights, upsample
 from prior.formats import read_curves, write_curves
+from prior.guide_grid import guide_map, neighbours
 from prior.head import DENSE_RES, GUIDE_RES
 from prior.strands import Strands
 

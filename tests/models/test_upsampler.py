@@ -9,8 +9,9 @@ import torch
 
 from apps.cli import main
 from prior import GroomfitError
-from prior.densify import combine, neighbours, upsample
+from prior.densify import combine, upsample
 from prior.freq_code import encode
+from prior.guide_grid import neighbours
 from prior.head import DENSE_RES
 from prior.synth import generate
 from prior.upsampler import (
@@ -59,7 +60,7 @@ def test_blended_codes_are_the_codes_of_combined_strands(groom):
     """blend_codes (what the discriminator sees) = the code of prior.densify.combine's
     strands in the global frame, for any weight map, including missing neighbours."""
     nb = neighbours(DENSE_RES)
-    from prior.densify import guide_map
+    from prior.guide_grid import guide_map
 
     gmap = guide_map(groom.strands, texels=groom.texels)
     w = torch.rand(5, *DENSE_RES, generator=torch.Generator().manual_seed(0)) * 0.5
@@ -77,7 +78,7 @@ def test_scalp_frame_codes_are_the_codes_of_densified_strands(category):
     """Training blends the neighbours turned into the scalp frame and lifted to
     their guides' clearance: the codes it makes equal those of
     prior.densify.combine's strands (a bun's scalp-hugging guides are lifted a lot)."""
-    from prior.densify import guide_map
+    from prior.guide_grid import guide_map
     from prior.train.upsampler import scalp_frame_neighbours, training_pair
 
     groom = generate(category, 1_000_000, roots="guide")
@@ -124,7 +125,7 @@ def test_penetration_term_measures_depth_inside_the_head():
 def test_training_crops_hold_the_full_maps_values(groom):
     """crop_maps puts each texel's features, neighbour codes ((4, C) layout),
     blend and truth where the full dense map has them."""
-    from prior.densify import guide_map
+    from prior.guide_grid import guide_map
     from prior.train.upsampler import (
         crop_maps,
         fit_code_statistics,
