@@ -258,70 +258,85 @@ def _srgb(linear: torch.Tensor) -> torch.Tensor:
     return linear_rgb_to_rgb(linear.clamp(0, 1).permute(2, 0, 1)).permute(1, 2, 0)
 
 
-def render_view(scene: Scene, camera: Camera, view_seed: int = 0) -> RenderedView:
-    """Render ``scene`` from ``camera`` (pinhole, any size)."""
-    if not camera.is_pinhole:
-        raise GroomfitError("the renderer draws pinhole cameras only")
-    cfg = scene.config
-    ss = max(1, int(cfg.supersample))
-    cam = camera.scaled(ss) if ss > 1 else camera
-    H, W = cam.height, cam.width
-    centre = torch.as_tensor(camera.center, dtype=torch.float32)
-    light = torch.tensor(cfg.light_dir, dtype=torch.float32)
-    light = light / light.norm()
-
-    # head
-    head_uvz = _screen(scene.vertices, cam)
-    head_depth, head_face, head_bary = rasterize_triangles(
-        head_uvz, scene.faces, H, W, cull_backfaces=scene.closed_head
-    )
-
-    # hair
-    n, length, _ = scene.points.shape
-    hair_uvz = _screen(scene.points, cam)
-    winner = splat_polylines(hair_uvz, H, W, occluder=head_depth)
-
-    colour = torch.empty(H * W, 3)
+def _backdrop(cfg: RenderConfig, height: int, width: int) -> torch.Tensor:
+    """``(H * W, 3)`` linear RGB of the backdrop, a soft vertical gradient so it is not flat."""
+    colour = torch.empty(height * width, 3)
     colour[:] = torch.tensor(cfg.background)
-    # a soft vertical gradient so the backdrop is not flat
-    rows = torch.arange(H * W) // W
-    colour *= (1.08 - 0.16 * rows.float() / H)[:, None]
+    rows = torch.arange(height * width) // width
+    colour *= (1.08 - 0.16 * rows.float() / height)[:, None]
+    return colour
 
-    # skin: Lambert with the hair's shadow and a sky term
-    hf = head_face.reshape(-1)
+
+def _shade_skin(scene: Scene, face: torch.Tensor, bary: torch.Tensor, light: torch.Tensor):
+    """Lambert skin with the hair's shadow and a sky term at the head's pixels.
+
+    Args:
+        face, bary: ``(H, W)`` face index and ``(H, W, 3)`` weights of the head.
+        light: ``(3,)`` unit direction towards the key light.
+
+    Returns:
+        ``head_px (P,)`` flat pixel indices and their ``(P, 3)`` linear RGB.
+    """
+    cfg = scene.config
+    hf = face.reshape(-1)
     head_px = torch.nonzero(hf >= 0).squeeze(1)
     corners = scene.faces[hf[head_px]]  # (P, 3)
-    bary = head_bary.reshape(-1, 3)[head_px]
+    weights = bary.reshape(-1, 3)[head_px]
 
     def on_head(values: torch.Tensor) -> torch.Tensor:
-        return (values[corners] * bary.reshape(-1, 3, *([1] * (values.ndim - 1)))).sum(1)
+        return (values[corners] * weights.reshape(-1, 3, *([1] * (values.ndim - 1)))).sum(1)
 
     normal = torch.nn.functional.normalize(on_head(scene.vertex_normals), dim=1)
     shadow = on_head(scene.head_key_light)
     lam = (normal * light).sum(1).clamp(min=0)
     skin = torch.tensor(cfg.skin_albedo)
     sky_skin = (0.6 + 0.4 * normal[:, 1]) * (0.4 + 0.6 * on_head(scene.head_sky))
-    colour[head_px] = (
-        skin * (cfg.light_intensity * 0.5 * lam * shadow + cfg.ambient * 0.9 * sky_skin)[:, None]
-    )
+    rgb = skin * (cfg.light_intensity * 0.5 * lam * shadow + cfg.ambient * 0.9 * sky_skin)[:, None]
+    return head_px, rgb
 
-    # hair: Kajiya-Kay with deep-shadow transmittance
+
+@dataclass
+class _HairSamples:
+    """The winning hair sample of each covered pixel: flat pixel ``px (P,)``,
+    strand ``si (P,)``, segment ``sj (P,)``, position ``t (P,)`` along it and
+    world point ``pos (P, 3)``."""
+
+    px: torch.Tensor
+    si: torch.Tensor
+    sj: torch.Tensor
+    t: torch.Tensor
+    pos: torch.Tensor
+
+    def lerp(self, a: torch.Tensor) -> torch.Tensor:
+        """Per-point values ``a (N, L, C)`` interpolated at the samples -> ``(P, C)``."""
+        si, sj, t = self.si, self.sj, self.t
+        return a[si, sj] * (1 - t[:, None]) + a[si, sj + 1] * t[:, None]
+
+
+def _hair_samples(points: torch.Tensor, winner: torch.Tensor) -> _HairSamples:
+    """Decode :func:`splat_polylines`' ``(H, W)`` winners of ``points (N, L, 3)``."""
+    length = points.shape[1]
     wf = winner.reshape(-1)
     hair_px = torch.nonzero(wf >= 0).squeeze(1)
     seg = wf[hair_px] // 256
     t = ((wf[hair_px] % 256).float() + 0.5) / 256
     si, sj = seg // (length - 1), seg % (length - 1)
-    p0, p1 = scene.points[si, sj], scene.points[si, sj + 1]
-    pos = p0 + (p1 - p0) * t[:, None]
-    tangent = torch.nn.functional.normalize(p1 - p0, dim=1)
+    p0, p1 = points[si, sj], points[si, sj + 1]
+    return _HairSamples(hair_px, si, sj, t, p0 + (p1 - p0) * t[:, None])
+
+
+def _shade_hair(scene: Scene, hs: _HairSamples, centre: torch.Tensor, light: torch.Tensor):
+    """``(P, 3)`` linear RGB of the hair samples: Kajiya-Kay with deep-shadow
+    transmittance, seen from the camera at ``centre (3,)``."""
+    cfg = scene.config
+    pos = hs.pos
+    tangent = torch.nn.functional.normalize(
+        scene.points[hs.si, hs.sj + 1] - scene.points[hs.si, hs.sj], dim=1
+    )
     view = torch.nn.functional.normalize(centre - pos, dim=1)
-
-    def lerp(a: torch.Tensor) -> torch.Tensor:
-        return a[si, sj] * (1 - t[:, None]) + a[si, sj + 1] * t[:, None]
-
-    albedo = lerp(scene.albedo)
-    key = lerp(scene.key_light[..., None])[:, 0]
-    sky = lerp(scene.sky[..., None])[:, 0]
+    albedo = hs.lerp(scene.albedo)
+    key = hs.lerp(scene.key_light[..., None])[:, 0]
+    sky = hs.lerp(scene.sky[..., None])[:, 0]
     tl = (tangent * light).sum(1)
     diffuse = (1 - tl**2).clamp(min=0).sqrt()
     half = torch.nn.functional.normalize(light + view, dim=1)
@@ -340,59 +355,94 @@ def render_view(scene: Scene, camera: Camera, view_seed: int = 0) -> RenderedVie
         + cfg.specular * cfg.secondary * s2[:, None] * tint
     )
     ambient = albedo * (cfg.ambient * (0.25 + 0.75 * sky))[:, None]
-    colour[hair_px] = direct + ambient
+    return direct + ambient
 
-    # ground-truth orientation of the visible samples, and coverage
-    uv0 = hair_uvz[si, sj, :2]
-    uv1 = hair_uvz[si, sj + 1, :2]
-    d = uv1 - uv0
+
+def _orientation_votes(hair_uvz: torch.Tensor, hs: _HairSamples, pixels: int) -> torch.Tensor:
+    """``(pixels, 3)``: ``(cos 2θ, sin 2θ, 1)`` of the projected tangent at the
+    hair pixels, zero elsewhere (averaged over supersamples into orientation
+    and coverage)."""
+    d = hair_uvz[hs.si, hs.sj + 1, :2] - hair_uvz[hs.si, hs.sj, :2]
     theta2 = 2 * torch.atan2(d[:, 1], d[:, 0])
-    vec = torch.zeros(H * W, 3)
-    vec[hair_px, 0] = torch.cos(theta2)
-    vec[hair_px, 1] = torch.sin(theta2)
-    vec[hair_px, 2] = 1.0
+    vec = torch.zeros(pixels, 3)
+    vec[hs.px, 0] = torch.cos(theta2)
+    vec[hs.px, 1] = torch.sin(theta2)
+    vec[hs.px, 2] = 1.0
+    return vec
 
-    def down(x: torch.Tensor, c: int) -> torch.Tensor:
-        img = x.reshape(1, H, W, c).permute(0, 3, 1, 2)
-        return torch.nn.functional.avg_pool2d(img, ss)[0].permute(1, 2, 0)
 
-    lin = down(colour, 3) if ss > 1 else colour.reshape(H, W, 3)
-    acc = down(vec, 3) if ss > 1 else vec.reshape(H, W, 3)
+def _downsample(x: torch.Tensor, height: int, width: int, ss: int) -> torch.Tensor:
+    """``(H * W, C)`` -> ``(H / ss, W / ss, C)`` box-filtered."""
+    if ss == 1:
+        return x.reshape(height, width, -1)
+    img = x.reshape(1, height, width, -1).permute(0, 3, 1, 2)
+    return torch.nn.functional.avg_pool2d(img, ss)[0].permute(1, 2, 0)
+
+
+def _head_points(cam: Camera, depth: torch.Tensor, head_px: torch.Tensor, rng) -> np.ndarray:
+    """``(Q, 3)`` world points of up to 400 random visible head pixels."""
+    if not len(head_px):
+        return np.zeros((0, 3))
+    W = cam.width
+    pick = rng.choice(len(head_px), size=min(400, len(head_px)), replace=False)
+    px = head_px[pick]
+    u = (px % W).float()
+    v = (px // W).float()
+    z = depth.reshape(-1)[px]
+    Kinv = torch.linalg.inv(torch.as_tensor(cam.K, dtype=torch.float32))
+    rays = torch.stack([u, v, torch.ones_like(u)], 1) @ Kinv.T
+    cam_pts = rays * z[:, None]
+    R = torch.as_tensor(cam.R, dtype=torch.float32)
+    tt = torch.as_tensor(cam.t, dtype=torch.float32)
+    return ((cam_pts - tt) @ R).numpy().astype(np.float64)
+
+
+def render_view(scene: Scene, camera: Camera, view_seed: int = 0) -> RenderedView:
+    """Render ``scene`` from ``camera`` (pinhole, any size)."""
+    if not camera.is_pinhole:
+        raise GroomfitError("the renderer draws pinhole cameras only")
+    cfg = scene.config
+    ss = max(1, int(cfg.supersample))
+    cam = camera.scaled(ss) if ss > 1 else camera
+    H, W = cam.height, cam.width
+    centre = torch.as_tensor(camera.center, dtype=torch.float32)
+    light = torch.tensor(cfg.light_dir, dtype=torch.float32)
+    light = light / light.norm()
+
+    head_depth, head_face, head_bary = rasterize_triangles(
+        _screen(scene.vertices, cam), scene.faces, H, W, cull_backfaces=scene.closed_head
+    )
+    hair_uvz = _screen(scene.points, cam)
+    hs = _hair_samples(scene.points, splat_polylines(hair_uvz, H, W, occluder=head_depth))
+
+    colour = _backdrop(cfg, H, W)
+    head_px, skin = _shade_skin(scene, head_face, head_bary, light)
+    colour[head_px] = skin
+    colour[hs.px] = _shade_hair(scene, hs, centre, light)
+    lin = _downsample(colour, H, W, ss)
+    acc = _downsample(_orientation_votes(hair_uvz, hs, H * W), H, W, ss)
+
     rng = np.random.default_rng([cfg.seed, view_seed])
     # sensor noise after the tone curve, as in an 8-bit photo (in linear space it
     # would swamp the shadows)
     noise = torch.from_numpy(rng.normal(0, cfg.noise, size=lin.shape)).float()
     image = ((_srgb(lin) + noise) * 255 + 0.5).clamp(0, 255).to(torch.uint8).numpy()
     coverage = acc[..., 2]
-    mask = (coverage >= 0.5).numpy()
     resultant = torch.sqrt(acc[..., 0] ** 2 + acc[..., 1] ** 2) / coverage.clamp(min=1e-9)
     orient = torch.remainder(0.5 * torch.atan2(acc[..., 1], acc[..., 0]), np.pi)
     orient = torch.where(coverage > 0, orient, torch.full_like(orient, float("nan")))
     conf = (coverage * resultant).clamp(0, 1)
 
     # samples of the visible surfaces for a sparse SfM-like point cloud
+    pos = hs.pos
     pick = rng.choice(len(pos), size=min(400, len(pos)), replace=False) if len(pos) else []
-    hair_points = pos[pick].numpy().astype(np.float64)
-    head_pts = np.zeros((0, 3))
-    if len(head_px):
-        pick = rng.choice(len(head_px), size=min(400, len(head_px)), replace=False)
-        px = head_px[pick]
-        u = (px % W).float()
-        v = (px // W).float()
-        z = head_depth.reshape(-1)[px]
-        Kinv = torch.linalg.inv(torch.as_tensor(cam.K, dtype=torch.float32))
-        rays = torch.stack([u, v, torch.ones_like(u)], 1) @ Kinv.T
-        cam_pts = rays * z[:, None]
-        R = torch.as_tensor(cam.R, dtype=torch.float32)
-        tt = torch.as_tensor(cam.t, dtype=torch.float32)
-        head_pts = ((cam_pts - tt) @ R).numpy().astype(np.float64)
     return RenderedView(
         image=image,
-        mask=mask,
+        mask=(coverage >= 0.5).numpy(),
         orient=orient.numpy().astype(np.float32),
         conf=conf.numpy().astype(np.float32),
-        hair_points=hair_points,
-        head_points=head_pts,
+        hair_points=pos[pick].numpy().astype(np.float64),
+        head_points=_head_points(cam, head_depth, head_px, rng),
     )
 
 
