@@ -289,6 +289,149 @@ def _copy_files(files: Sequence[Path], folder: Path) -> None:
         shutil.copy2(f, folder / f.name)
 
 
+def _check_options(intrinsics, focal, camera_model, matcher, max_image_size):
+    """The checked ``(intrinsics or None, camera model name)`` of :func:`calibrate`."""
+    if intrinsics is not None and focal is not None:
+        raise GroomfitError("give either the focal length or the full intrinsics, not both")
+    if intrinsics is not None:
+        intrinsics = tuple(float(v) for v in intrinsics)
+        _check_intrinsics(intrinsics, "intrinsics")
+    if focal is not None and not (np.isfinite(focal) and focal > 0):
+        raise GroomfitError(f"--focal must be a positive number of pixels, got {focal}")
+    if camera_model is None:
+        camera_model = "PINHOLE" if intrinsics is not None else "SIMPLE_RADIAL"
+    camera_model = str(camera_model).upper()
+    if camera_model not in SUPPORTED_MODELS or camera_model not in MODEL_LAYOUT:
+        raise GroomfitError(
+            f"unknown camera model {camera_model!r}; choose one of {', '.join(SUPPORTED_MODELS)}"
+        )
+    if matcher not in MATCHERS:
+        raise GroomfitError(f"unknown matcher {matcher!r}; choose {' or '.join(MATCHERS)}")
+    if max_image_size is not None and max_image_size < 64:
+        raise GroomfitError(f"--max-image-size must be at least 64 pixels, got {max_image_size}")
+    return intrinsics, camera_model
+
+
+def _photo_size(images_dir: Path, photos: list[Path], shared: bool, intrinsics) -> tuple[int, int]:
+    """``(height, width)`` of the first photo size; photos of several sizes are
+    refused when one camera (``shared``) or the intrinsics are shared."""
+    sizes = {p.name: _image_size(p) for p in photos}
+    distinct = sorted(set(sizes.values()))
+    if len(distinct) > 1 and (shared or intrinsics is not None):
+        examples = {}
+        for name, s in sizes.items():
+            examples.setdefault(s, name)
+        shown = ", ".join(f"{examples[s]} is {s[1]}x{s[0]}" for s in distinct[:3])
+        fix = "--per-image-camera" if intrinsics is None else "photos of one size"
+        raise GroomfitError(
+            f"{images_dir}: photos have different sizes ({shown}) but "
+            f"{'one camera' if intrinsics is None else '--intrinsics'} is shared; use {fix}"
+        )
+    return distinct[0]
+
+
+def _extract(
+    database: Path,
+    images: Path,
+    names: list[str],
+    camera_model: str,
+    single_camera: bool,
+    max_image_size: int | None,
+    progress: bool,
+) -> None:
+    """SIFT features of the photos ``names`` in ``images``, into ``database``."""
+    import pycolmap
+
+    _progress(progress, f"extracting SIFT features from {len(names)} photos")
+    reader = pycolmap.ImageReaderOptions(camera_model=camera_model)
+    extraction = pycolmap.FeatureExtractionOptions()
+    extraction.use_gpu = False
+    # SIFT on the CPU takes ~1-2 GB per thread at COLMAP's 3200 px default size
+    extraction.num_threads = min(os.cpu_count() or 1, _MAX_EXTRACTION_THREADS)
+    if max_image_size is not None:
+        extraction.max_image_size = int(max_image_size)
+    mode = pycolmap.CameraMode.SINGLE if single_camera else pycolmap.CameraMode.PER_IMAGE
+    pycolmap.extract_features(
+        str(database),
+        str(images),
+        image_names=names,
+        camera_mode=mode,
+        reader_options=reader,
+        extraction_options=extraction,
+        device=pycolmap.Device.cpu,
+    )
+
+
+def _match(database: Path, matcher: str, progress: bool) -> None:
+    """Verified feature matches of every pair (``exhaustive``) or of neighbours
+    in file-name order (``sequential``)."""
+    import pycolmap
+
+    _progress(progress, f"matching features ({matcher})")
+    matching = pycolmap.FeatureMatchingOptions()
+    matching.use_gpu = False
+    if matcher == "exhaustive":
+        pycolmap.match_exhaustive(
+            str(database), matching_options=matching, device=pycolmap.Device.cpu
+        )
+    else:
+        pycolmap.match_sequential(
+            str(database), matching_options=matching, device=pycolmap.Device.cpu
+        )
+
+
+def _map(database: Path, images: Path, models_dir: Path, pinned: bool, fixed: bool, seed: int):
+    """COLMAP's incremental mapping; ``pinned``: the focal length is known,
+    ``fixed``: the whole camera is. Returns the models found ``{i: Reconstruction}``."""
+    import pycolmap
+
+    options = pycolmap.IncrementalPipelineOptions()
+    options.random_seed = seed
+    options.mapper.random_seed = seed
+    options.triangulation.random_seed = seed
+    if pinned:
+        options.ba_refine_focal_length = False
+        options.mapper.abs_pose_refine_focal_length = False
+    if fixed:
+        options.ba_refine_principal_point = False
+        options.ba_refine_extra_params = False
+        options.mapper.abs_pose_refine_extra_params = False
+    models_dir.mkdir(parents=True, exist_ok=True)
+    return pycolmap.incremental_mapping(str(database), str(images), str(models_dir), options)
+
+
+def _summarise(images_dir: Path, out: Path, best, names, models, models_dir, progress, start):
+    """The result of the chosen model ``best``, written to ``out/sparse/0``; warns
+    when too few photos registered."""
+    model_dir = out / "sparse" / "0"
+    model_dir.mkdir(parents=True, exist_ok=True)
+    best.write_binary(str(model_dir))
+
+    registered = sorted(best.images[i].name for i in best.reg_image_ids())
+    unregistered = sorted(set(names) - set(registered))
+    num_points = int(best.num_points3D())
+    error = float(best.compute_mean_reprojection_error()) if num_points else float("nan")
+    if len(registered) < REGISTERED_WARN_FRACTION * len(names):
+        shown = ", ".join(unregistered[:10]) + (" ..." if len(unregistered) > 10 else "")
+        split = (
+            f"; COLMAP found {len(models)} separate models, the smaller ones are in {models_dir}"
+            if len(models) > 1
+            else ""
+        )
+        warnings.warn(
+            f"{images_dir}: only {len(registered)} of {len(names)} photos registered; these have "
+            f"no camera and reconstruction skips them: {shown}{split} ({_TRY})",
+            stacklevel=3,
+        )
+    _progress(
+        progress,
+        f"registered {len(registered)}/{len(names)} photos, {num_points} points, "
+        f"mean reprojection error {error:.2f} px, {time.perf_counter() - start:.1f} s "
+        f"-> {model_dir}",
+    )
+    return CalibrationResult(registered, unregistered, num_points, error, model_dir)
+
+
 def calibrate(
     images_dir,
     out_dir,
@@ -340,40 +483,13 @@ def calibrate(
     start = time.perf_counter()
     images_dir = Path(images_dir)
     out = Path(out_dir)
-    if intrinsics is not None and focal is not None:
-        raise GroomfitError("give either the focal length or the full intrinsics, not both")
-    if intrinsics is not None:
-        intrinsics = tuple(float(v) for v in intrinsics)
-        _check_intrinsics(intrinsics, "intrinsics")
-    if focal is not None and not (np.isfinite(focal) and focal > 0):
-        raise GroomfitError(f"--focal must be a positive number of pixels, got {focal}")
-    if camera_model is None:
-        camera_model = "PINHOLE" if intrinsics is not None else "SIMPLE_RADIAL"
-    camera_model = str(camera_model).upper()
-    if camera_model not in SUPPORTED_MODELS or camera_model not in MODEL_LAYOUT:
-        raise GroomfitError(
-            f"unknown camera model {camera_model!r}; choose one of {', '.join(SUPPORTED_MODELS)}"
-        )
-    if matcher not in MATCHERS:
-        raise GroomfitError(f"unknown matcher {matcher!r}; choose {' or '.join(MATCHERS)}")
-    if max_image_size is not None and max_image_size < 64:
-        raise GroomfitError(f"--max-image-size must be at least 64 pixels, got {max_image_size}")
-
+    intrinsics, camera_model = _check_options(
+        intrinsics, focal, camera_model, matcher, max_image_size
+    )
     photos = _list_photos(images_dir)
-    sizes = {p.name: _image_size(p) for p in photos}
-    distinct = sorted(set(sizes.values()))
-    if len(distinct) > 1 and (single_camera or intrinsics is not None):
-        examples = {}
-        for name, s in sizes.items():
-            examples.setdefault(s, name)
-        shown = ", ".join(f"{examples[s]} is {s[1]}x{s[0]}" for s in distinct[:3])
-        fix = "--per-image-camera" if intrinsics is None else "photos of one size"
-        raise GroomfitError(
-            f"{images_dir}: photos have different sizes ({shown}) but "
-            f"{'one camera' if intrinsics is None else '--intrinsics'} is shared; use {fix}"
-        )
+    size = _photo_size(images_dir, photos, single_camera, intrinsics)
     if intrinsics is not None:
-        _camera_params(camera_model, distinct[0], intrinsics)  # validate early
+        _camera_params(camera_model, size, intrinsics)  # validate early
     masks = _check_masks(Path(masks_dir), photos) if masks_dir is not None else []
 
     images_in_place, masks_in_place = _prepare_output(
@@ -390,57 +506,17 @@ def calibrate(
     names = [p.name for p in photos]
 
     pycolmap.set_random_seed(seed)
+    pinned = intrinsics is not None or focal is not None
     with _colmap_log(1 if progress else 3):
-        _progress(progress, f"extracting SIFT features from {len(photos)} photos")
-        reader = pycolmap.ImageReaderOptions(camera_model=camera_model)
-        extraction = pycolmap.FeatureExtractionOptions()
-        extraction.use_gpu = False
-        # SIFT on the CPU takes ~1-2 GB per thread at COLMAP's 3200 px default size
-        extraction.num_threads = min(os.cpu_count() or 1, _MAX_EXTRACTION_THREADS)
-        if max_image_size is not None:
-            extraction.max_image_size = int(max_image_size)
-        mode = pycolmap.CameraMode.SINGLE if single_camera else pycolmap.CameraMode.PER_IMAGE
-        pycolmap.extract_features(
-            str(database),
-            str(out / "images"),
-            image_names=names,
-            camera_mode=mode,
-            reader_options=reader,
-            extraction_options=extraction,
-            device=pycolmap.Device.cpu,
+        _extract(
+            database, out / "images", names, camera_model, single_camera, max_image_size, progress
         )
-        if intrinsics is not None or focal is not None:
+        if pinned:
             _pin_cameras(database, camera_model, intrinsics, focal)
-
-        _progress(progress, f"matching features ({matcher})")
-        matching = pycolmap.FeatureMatchingOptions()
-        matching.use_gpu = False
-        if matcher == "exhaustive":
-            pycolmap.match_exhaustive(
-                str(database), matching_options=matching, device=pycolmap.Device.cpu
-            )
-        else:
-            pycolmap.match_sequential(
-                str(database), matching_options=matching, device=pycolmap.Device.cpu
-            )
-
+        _match(database, matcher, progress)
         _progress(progress, "incremental mapping")
-        options = pycolmap.IncrementalPipelineOptions()
-        options.random_seed = seed
-        options.mapper.random_seed = seed
-        options.triangulation.random_seed = seed
-        if intrinsics is not None or focal is not None:
-            options.ba_refine_focal_length = False
-            options.mapper.abs_pose_refine_focal_length = False
-        if intrinsics is not None:
-            options.ba_refine_principal_point = False
-            options.ba_refine_extra_params = False
-            options.mapper.abs_pose_refine_extra_params = False
         models_dir = colmap_dir / "models"
-        models_dir.mkdir(parents=True, exist_ok=True)
-        models = pycolmap.incremental_mapping(
-            str(database), str(out / "images"), str(models_dir), options
-        )
+        models = _map(database, out / "images", models_dir, pinned, intrinsics is not None, seed)
 
     best = None
     if models:
@@ -449,36 +525,11 @@ def calibrate(
         raise GroomfitError(
             f"{images_dir}: SfM registered none of the {len(photos)} photos; {_TRY}"
         )
-    model_dir = out / "sparse" / "0"
-    model_dir.mkdir(parents=True, exist_ok=True)
-    best.write_binary(str(model_dir))
-
-    registered = sorted(best.images[i].name for i in best.reg_image_ids())
-    unregistered = sorted(set(names) - set(registered))
-    num_points = int(best.num_points3D())
-    error = float(best.compute_mean_reprojection_error()) if num_points else float("nan")
-    if len(registered) < REGISTERED_WARN_FRACTION * len(names):
-        shown = ", ".join(unregistered[:10]) + (" ..." if len(unregistered) > 10 else "")
-        split = (
-            f"; COLMAP found {len(models)} separate models, the smaller ones are in {models_dir}"
-            if len(models) > 1
-            else ""
-        )
-        warnings.warn(
-            f"{images_dir}: only {len(registered)} of {len(names)} photos registered; these have "
-            f"no camera and reconstruction skips them: {shown}{split} ({_TRY})",
-            stacklevel=2,
-        )
-    _progress(
-        progress,
-        f"registered {len(registered)}/{len(names)} photos, {num_points} points, "
-        f"mean reprojection error {error:.2f} px, {time.perf_counter() - start:.1f} s "
-        f"-> {model_dir}",
-    )
+    result = _summarise(images_dir, out, best, names, models, models_dir, progress, start)
     if not (out / "masks").is_dir():
         _progress(
             progress,
             f"no masks/ in {out}: add hair masks there (or pass --masks) or run "
             "`groomfit reconstruct --auto-masks` for approximate automatic masks",
         )
-    return CalibrationResult(registered, unregistered, num_points, error, model_dir)
+    return result
