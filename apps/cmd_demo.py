@@ -93,7 +93,7 @@ def run(args) -> int:
         progress=not (args.quiet or args.json),
     )  # fmt: skip
     s = summary(result, time.perf_counter() - start)
-    s.update(_score(args.capture, result.paths["groom_data"], cfg.export_frame))
+    s.update(_score(args.capture, result.paths["groom_data"], cfg.run.export_frame))
     (args.output / "demo.json").write_text(json.dumps(s, indent=1) + "\n")
     if args.json:
         print_json(s)

@@ -9,46 +9,18 @@ from prior import GroomfitError
 
 
 def add_fit_flags(p) -> None:
-    """Flags shared by ``groomfit reconstruct`` and ``groomfit demo``."""
-    from apps.cmd_densify import add_refine_flags
+    """Flags shared by ``groomfit reconstruct`` and ``groomfit demo``: one per
+    :class:`recon.config.FitConfig` setting (:mod:`apps.config_flags`) plus the
+    run-folder and output flags."""
+    from apps.config_flags import add_config_flags
 
-    p.add_argument("--preset", default="fast", choices=["fast", "quality"],
-                   help="step counts and sampling density (default fast)")  # fmt: skip
-    p.add_argument("--device", default="cpu", help="torch device, e.g. cuda (default cpu)")
-    p.add_argument("--seed", type=int, default=0, help="seed of every random step (default 0)")
+    add_config_flags(p)
     p.add_argument("--resume", action="store_true",
                    help="continue the run in the output folder from its last checkpoint")  # fmt: skip
     p.add_argument("--overwrite", action="store_true",
                    help="start afresh even if the output folder holds a run")  # fmt: skip
-    p.add_argument(
-        "--prior", default="groomgen", metavar="NAME",
-        help="the hair prior to fit: groomgen (default), spatial-vae, freq-pca, none "
-        "(prior-free points) or one registered under the groomfit.priors entry point; "
-        "`groomfit priors` lists them",
-    )  # fmt: skip
-    p.add_argument(
-        "--mode", default="full", choices=["full", "hairstyle"],
-        help="full pipeline (default) or the hairstyle code only (stage 3 skipped)",
-    )  # fmt: skip
-    p.add_argument("--max-image-size", type=int, default=512, metavar="PX",
-                   help="downscale views so the long side fits (default 512)")  # fmt: skip
-    p.add_argument("--hairstyle-steps", type=int, metavar="N", help="stage 2 steps (preset)")
-    p.add_argument("--strand-steps", type=int, metavar="N", help="stage 3 steps (preset)")
-    p.add_argument("--candidates", type=int, metavar="K", help="prior samples tried (preset)")
-    p.add_argument("--dense-steps", type=int, metavar="N",
-                   help="stage 5, the dense fit: steps of a smooth displacement of the dense "
-                   "groom fitted to the photos (preset; 0 = off)")  # fmt: skip
-    p.add_argument("--export-frame", default="capture", choices=["capture", "head"],
-                   help="write grooms in the capture's frame (default) or the template "
-                   "head's (metres)")  # fmt: skip
-    p.add_argument("--auto-masks", action="store_true",
-                   help="estimate missing hair masks (approximate; supply real ones if you can)")  # fmt: skip
-    from recon.fit import FitConfig
-
-    # densification: --method --frame --wisps ... as groomfit densify
-    add_refine_flags(p, seed=False, method=FitConfig.upsample)
-    p.add_argument("--no-report", action="store_true", help="skip report.html")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
 
 def add_parser(sub) -> None:
@@ -68,20 +40,16 @@ def add_parser(sub) -> None:
 
 
 def config_from_args(args):
-    from apps.cmd_densify import config_from_args as refine_config
-    from recon.fit import preset_config
+    """The validated config of the flags; the neural upsampler's weights are
+    checked here, before any work is done."""
+    from apps.config_flags import config_from_args as from_flags
 
-    refine = refine_config(args)  # resolves args.method
-    overrides = {
-        "seed": args.seed, "device": args.device, "mode": args.mode, "prior": args.prior,
-        "max_image_size": args.max_image_size, "export_frame": args.export_frame,
-        "report": not args.no_report, "auto_masks": args.auto_masks,
-        "upsample": args.method, "upsample_frame": args.frame, "refine": refine,
-    }  # fmt: skip
-    for name in ("hairstyle_steps", "strand_steps", "candidates", "dense_steps"):
-        if getattr(args, name) is not None:
-            overrides[name] = getattr(args, name)
-    return preset_config(args.preset, **overrides)
+    cfg = from_flags(args)
+    if cfg.densify.upsample == "neural":
+        from prior.upsampler import shipped_upsampler
+
+        shipped_upsampler()  # missing or broken weights fail here
+    return cfg
 
 
 def summary(result, seconds: float) -> dict:

@@ -8,7 +8,7 @@ does) this scores the candidates of the hairstyle stage exactly as
 samples, the mean code, the encoded procedural bank), plus the scene's own
 ground-truth guides (each texel's nearest-rooted strand), and prints a
 markdown table of the best ``--top`` under the fitting loss and under
-:func:`recon.fit.candidate_score` (the ranking the fit uses), with their loss
+:func:`recon.objective.candidate_score` (the ranking the fit uses), with their loss
 terms (orientation sin², outside and coverage distances in pixels of a
 512-pixel image) and median strand length.
 """
@@ -37,29 +37,19 @@ def score_scene(scene, prior, cfg, scene_root: Path, work: Path) -> list[dict]:
     from hairstyle_real import guides_at_texels  # this folder is on sys.path
 
     from prior.strands import Strands
-    from recon import bench
+    from recon import bench, stages
     from recon.capture import load_capture
-    from recon.fit import (
-        Objective,
-        _alignment,
-        _orientations,
-        _resized_views,
-        _view_maps,
-        candidate_score,
-        hairstyle_bank,
-    )
+    from recon.hairstyle_bank import hairstyle_bank
+    from recon.objective import candidate_score
 
     capture = load_capture(bench.build_scene(scene, scene_root))
-    views = _resized_views(capture, cfg.max_image_size)
-    orient = _orientations(views, work, False, reuse=True)
-    align = _alignment(capture, work, cfg.seed, reuse=True)
-    scale = torch.as_tensor(align.per_axis_scale, dtype=torch.float32)
-    objective = Objective(_view_maps(views, orient, align, prior.head, cfg, "cpu"), scale,
-                          prior.head.sdf, cfg)  # fmt: skip
+    views = stages.load_views(capture, cfg.run.max_image_size)
+    orient = stages.orientations(views, work / "orient", reuse=True)
+    align = stages.alignment(capture, work, cfg.run.seed, reuse=True)
+    objective = stages.objective(views, orient, align, prior.head, cfg)
     bank = hairstyle_bank(prior)
-    codes = torch.cat([prior.hairstyle_candidates(cfg.seed, cfg.candidates),
-                       torch.zeros(1, prior.hairstyle_size), bank])  # fmt: skip
-    names = candidate_names(len(bank), cfg.candidates)
+    codes = stages.hairstyle_candidates(prior, cfg)
+    names = candidate_names(len(bank), cfg.steps.candidates)
     truth = guides_at_texels(prior, Strands.from_curves(bench.scene_groom(scene), 100).points)
     rows = []
     with torch.no_grad():
@@ -83,10 +73,10 @@ def main(scenes: list[str], top: int = 6, weights: str | None = None) -> dict[st
     from prior.head import cache_dir
     from prior.model import GroomPrior
     from recon import bench
-    from recon.fit import preset_config
+    from recon.config import preset_config
 
     torch.manual_seed(0)
-    cfg = preset_config("fast").validate()
+    cfg = preset_config("fast")
     prior = GroomPrior.load(weights)
     known = {s.name: s for s in bench.SCENES}
     results = {}

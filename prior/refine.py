@@ -521,7 +521,9 @@ def duplicate(
 
 @dataclass
 class RefineConfig:
-    """User parameters of the refinement (module docstring: the defaults).
+    """The refinement of the dense groom: noise, wisps, duplication, penetration.
+
+    The module docstring gives the defaults.
 
     Attributes:
         noise: frequency noise level (:func:`frequency_noise`); 0 = none.
@@ -536,15 +538,24 @@ class RefineConfig:
         resolution: the dense map the root UVs refer to.
     """
 
-    noise: float = 0.05
-    wisps: int = 150
-    stickiness: float = 0.15
-    duplicates: int = 6
-    penetration: bool = True
+    # metadata: the command-line help of the settings a user tunes
+    noise: float = field(default=0.05, metadata={
+        "help": "frequency-domain noise; 0 = regular, 0.2 = messy", "metavar": "X"})  # fmt: skip
+    wisps: int = field(default=150, metadata={
+        "help": "k-means wisp clusters; 0 = none", "metavar": "W"})  # fmt: skip
+    stickiness: float = field(default=0.15, metadata={
+        "help": "wisp stickiness s of Eq. 7; 0 = none", "metavar": "S"})  # fmt: skip
+    duplicates: int = field(default=6, metadata={
+        "help": "copies of every dense strand, varied", "metavar": "K"})  # fmt: skip
+    penetration: bool = field(default=True, metadata={
+        "help": "the penetration correction (and the removal of strands inside the head)"})  # fmt: skip
     seed: int = 0
-    duplicate_noise: float = 0.02
-    root_jitter: float = 1.0
-    wisp_features: str = "roots"
+    duplicate_noise: float = field(default=0.02, metadata={
+        "help": "frequency noise of the varied copies", "metavar": "X"})  # fmt: skip
+    root_jitter: float = field(default=1.0, metadata={
+        "help": "root jitter of the copies, in dense texels", "metavar": "T"})  # fmt: skip
+    wisp_features: str = field(default="roots", metadata={
+        "help": "k-means features of the wisps", "choices": ("roots", "strands")})  # fmt: skip
     resolution: tuple[int, int] = field(default=DENSE_RES)
 
     def validate(self) -> RefineConfig:

@@ -286,7 +286,8 @@ def _method_fit(
     with ``prior`` (and ``overrides`` of the config); the groom comes back in the
     capture frame."""
     from prior.formats import read_curves
-    from recon.fit import preset_config, reconstruct
+    from recon.config import preset_config
+    from recon.fit import reconstruct
 
     cfg = preset_config("fast", mode=mode, prior=prior, report=mode == "full", **overrides)
     folder = Path(work) / (mode if prior == "groomgen" else f"{mode}-{prior}")
@@ -314,7 +315,7 @@ def method_full(capture_dir: Path, work: Path) -> Curves:
 def method_full_dense(capture_dir: Path, work: Path) -> Curves:
     """The full reconstruction with stage 5, the dense fit, as many steps as the
     quality preset gives it (60: ``groomfit reconstruct --dense-steps 60``)."""
-    from recon.fit import PRESETS
+    from recon.config import PRESETS
 
     return _method_fit("full", capture_dir, work, dense_steps=PRESETS["quality"]["dense_steps"])
 

@@ -16,9 +16,9 @@ texels, twice the guide map) to move a gap-filling strand on its own:
 * :func:`field_smoothness`: the mean squared difference between
   neighbouring texels and neighbouring knots (the root's zero included).
 
-:func:`recon.fit.reconstruct` samples a few thousand dense strands per step,
+:func:`fit_dense` samples a few thousand dense strands per step,
 scores them with the same image and penetration terms as stage 3, and adds
-a trust region on the displacement (:func:`displacement_drift`) and the
+a trust region on the displacement (:func:`recon.objective.drift`) and the
 smoothness; at the end the field moves every strand and Appendix C's
 penetration correction runs again.
 """
@@ -31,7 +31,7 @@ __all__ = [
     "bilinear_at",
     "displace",
     "field_smoothness",
-    "displacement_drift",
+    "fit_dense",
     "root_uv_of",
     "zero_field",
 ]
@@ -119,12 +119,6 @@ def field_smoothness(field: torch.Tensor) -> torch.Tensor:
     return rows + cols + along
 
 
-def displacement_drift(moved: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
-    """Mean squared displacement in cm² of ``moved`` from ``points`` (both
-    ``(N, L, 3)`` metres): the trust region, in the units of stage 3's."""
-    return ((moved - points) * 100.0).square().sum(-1).mean()
-
-
 def root_uv_of(points: torch.Tensor, head=None) -> torch.Tensor:
     """``(N, 2)`` scalp UV of the nearest dense scalp texel to each root of
     ``points (N, L, 3)`` (template frame): for a groom that lost its UVs."""
@@ -137,3 +131,80 @@ def root_uv_of(points: torch.Tensor, head=None) -> torch.Tensor:
     roots = points[:, 0].detach().cpu().double().numpy()
     _, idx = cKDTree(scalp.positions[scalp.mask]).query(roots)
     return torch.from_numpy(np.asarray(scalp.uv[scalp.mask][idx], dtype=np.float32))
+
+
+def fit_dense(points: torch.Tensor, root_uv: torch.Tensor, objective, cfg, head, run):
+    """Stage 5: fit the displacement field to the images and move the groom.
+
+    Each step scores ``cfg.dense.dense_strands`` dense strands (drawn anew per step,
+    seeded by the step so a resumed run draws the same ones) with the stage-3
+    image and penetration terms plus the trust region and the field's
+    smoothness. Then every strand moves and Appendix C's penetration
+    correction runs again (when the refinement config has it on).
+
+    Args:
+        points: ``(N, 100, 3)`` the densified groom, template frame, metres.
+        root_uv: ``(N, 2)`` its roots' scalp UV.
+        objective: the stage-3 :class:`recon.objective.Objective`.
+        cfg: the run's :class:`recon.config.FitConfig`.
+        head: the template head.
+        run: the :class:`recon.optimise.RunState` (checkpoint ``dense_fit``).
+
+    Returns:
+        ``(M, 100, 3)`` numpy, the moved groom (M <= N: strands that still
+        penetrate are removed), and a summary for metrics.json.
+    """
+    from prior.refine import correct_penetration
+    from recon.objective import drift
+    from recon.optimise import optimise
+
+    d, seed = cfg.dense, cfg.run.seed
+    grid = tuple(d.dense_resolution)
+    device = objective.scale.device
+    n = len(points)
+    m = min(d.dense_strands, n)
+    every = torch.ones(m, dtype=torch.bool, device=device)
+
+    def sample(step: int) -> torch.Tensor:
+        g = torch.Generator().manual_seed((seed * 1_000_003 + step) % 2**64)
+        return torch.randperm(n, generator=g)[:m].sort().values
+
+    def dense_loss(field, step):
+        idx = sample(step)
+        base, uv = points[idx].to(device), root_uv[idx].to(device)
+        moved = displace(base, uv, field * 0.01)  # the field is in cm
+        total, terms = objective(moved, every, interpolate=False)
+        reg = cfg.objective.anchor_weight * drift(moved, base)
+        return total + reg + d.dense_smooth_weight * field_smoothness(field), terms
+
+    with torch.no_grad():
+        before = float(dense_loss(zero_field(d.dense_knots, grid, device=device), -1)[0])
+    field = optimise("dense_fit", zero_field(d.dense_knots, grid, device=device), dense_loss,
+                     d.dense_steps, d.lr_dense, run, decay=True)  # fmt: skip
+    with torch.no_grad():
+        after = float(dense_loss(field, -1)[0])
+        cpu_field = field.cpu() * 0.01
+        moved, shift = torch.empty_like(points), torch.empty(points.shape[:2])
+        for i in range(0, n, 20000):  # in chunks: the groom is ~180 MB
+            moved[i : i + 20000] = displace(
+                points[i : i + 20000], root_uv[i : i + 20000], cpu_field
+            )
+            shift[i : i + 20000] = (moved[i : i + 20000] - points[i : i + 20000]).norm(dim=-1)
+    summary = {
+        "steps": d.dense_steps,
+        "strands_per_step": m,
+        # on one more random draw (step -1), the same before and after; all terms
+        "loss_before": round(before, 5),
+        "loss_after": round(after, 5),
+        "mean_displacement_mm": round(float(shift.mean()) * 1000, 3),
+        "max_displacement_mm": round(float(shift.max()) * 1000, 3),
+        "removed_penetrating": 0,
+        "bent": 0,
+    }
+    if cfg.densify.refine.penetration:
+        moved, keep, pen = correct_penetration(moved, head)
+        moved = moved[keep]
+        summary["removed_penetrating"], summary["bent"] = pen["removed"], pen["bent"]
+    run.log(f"[dense_fit] loss {before:.4f} -> {after:.4f}, "
+            f"mean shift {summary['mean_displacement_mm']:.2f} mm")  # fmt: skip
+    return moved.numpy(), summary

@@ -14,12 +14,12 @@ from prior import GroomfitError
 from recon.dense_fit import (
     bilinear_at,
     displace,
-    displacement_drift,
     field_smoothness,
     knot_weights,
     root_uv_of,
     zero_field,
 )
+from recon.objective import drift
 from tests.conftest import tiny_capture
 
 
@@ -102,7 +102,7 @@ def test_gradcheck_float64():
     assert torch.autograd.gradcheck(field_smoothness, (field,))
     moved = points.detach() + 0.01
     assert torch.autograd.gradcheck(
-        lambda m: displacement_drift(m, points.detach()), (moved.requires_grad_(True),)
+        lambda m: drift(m, points.detach()), (moved.requires_grad_(True),)
     )
 
 
@@ -116,7 +116,7 @@ def test_smoothness_and_drift_values():
     rough[0, 1, ::2] = 1.0  # alternate rows
     assert float(field_smoothness(rough)) == pytest.approx(1.0 + 0.0 + 0.5)
     p = torch.zeros(2, 5, 3)
-    assert float(displacement_drift(p + torch.tensor([0.01, 0.0, 0.0]), p)) == pytest.approx(1.0)
+    assert float(drift(p + torch.tensor([0.01, 0.0, 0.0]), p)) == pytest.approx(1.0)
 
 
 def test_bad_shapes():
@@ -152,7 +152,7 @@ def capture(tmp_path_factory):
 
 def _config(**kw):
     from prior.refine import RefineConfig
-    from recon.fit import preset_config
+    from recon.config import preset_config
 
     base = dict(
         candidates=2, bank=False, hairstyle_steps=3, strand_steps=3, dense_steps=6,

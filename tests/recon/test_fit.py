@@ -1,10 +1,9 @@
-"""recon.fit: the reconstruction end to end on a tiny rendered capture --
-outputs, loss decrease, checkpoint/resume equality, modes, bad input."""
+"""recon.fit and its stages: the reconstruction end to end on a tiny rendered
+capture -- outputs, loss decrease, checkpoint/resume equality, modes, bad input."""
 
 from __future__ import annotations
 
 import json
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -12,21 +11,12 @@ import torch
 
 from prior import GroomfitError
 from prior.refine import RefineConfig
-from recon.fit import (
-    STAGES,
-    BilinearGuides,
-    Objective,
-    _alignment,
-    _Checkpoints,
-    _optimise,
-    _orientations,
-    _resized_views,
-    _view_maps,
-    candidate_score,
-    hairstyle_bank,
-    preset_config,
-    reconstruct,
-)
+from recon import stages
+from recon.config import preset_config
+from recon.fit import STAGES, reconstruct
+from recon.hairstyle_bank import hairstyle_bank
+from recon.objective import BilinearGuides, candidate_score
+from recon.optimise import RunState, optimise
 from tests.conftest import tiny_capture
 
 
@@ -116,7 +106,8 @@ def test_resume_after_an_interrupt_equals_an_uninterrupted_run(capture, tmp_path
     with pytest.raises(GroomfitError, match="--resume"):
         reconstruct(capture, tmp_path / "b", cfg, progress=False)
     with pytest.raises(GroomfitError, match="other settings"):
-        reconstruct(capture, tmp_path / "b", replace(cfg, seed=1), resume=True, progress=False)
+        reconstruct(capture, tmp_path / "b", cfg.with_values(seed=1), resume=True,
+                    progress=False)  # fmt: skip
     b = reconstruct(capture, tmp_path / "b", cfg, resume=True, progress=False)
     assert (tmp_path / "a" / "groom.data").read_bytes() == (
         tmp_path / "b" / "groom.data"
@@ -161,7 +152,6 @@ def test_bilinear_guides_match_densify_upsample():
 
 
 def test_optimise_survives_a_nan_step_and_gives_up_on_persistent_nans(tmp_path):
-    ckpt = _Checkpoints(tmp_path)
     calls = {"n": 0}
 
     def sometimes_nan(p, step):
@@ -169,13 +159,38 @@ def test_optimise_survives_a_nan_step_and_gives_up_on_persistent_nans(tmp_path):
         loss = (p - 3.0).square().sum()
         return (loss * float("nan") if calls["n"] == 2 else loss), {}
 
-    state = {"config": {"checkpoint_every": 5}, "history": {}}
-    p = _optimise("x", torch.zeros(2), sometimes_nan, 60, 0.2, ckpt, state, False, None)
+    def run():
+        return RunState(tmp_path, {"config": {"run": {"checkpoint_every": 5}}, "history": {}})
+
+    p = optimise("x", torch.zeros(2), sometimes_nan, 60, 0.2, run())
     assert torch.isfinite(p).all() and float((p - 3).abs().max()) < 0.5
-    state = {"config": {"checkpoint_every": 5}, "history": {}}
     with pytest.raises(GroomfitError, match="NaN"):
-        _optimise("y", torch.zeros(2), lambda p, step: (p.sum() * float("nan"), {}), 20, 0.1, ckpt,
-                  state, False, None)  # fmt: skip
+        optimise("y", torch.zeros(2), lambda p, step: (p.sum() * float("nan"), {}), 20, 0.1, run())
+
+
+def test_optimise_resumes_from_its_checkpoint_bit_identically(tmp_path):
+    def loss(p, step):
+        return (p - torch.arange(3.0)).square().sum() + 0.1 * p.abs().sum(), {}
+
+    def run(folder, on_step=None):
+        state = {"config": {"run": {"checkpoint_every": 4}}, "history": {}}
+        return RunState(folder, state, on_step=on_step)
+
+    whole = optimise("p", torch.zeros(3), loss, 12, 0.3, run(tmp_path / "a"), decay=True)
+
+    def stop(stage, step):
+        if step == 6:
+            raise KeyboardInterrupt
+
+    cut = run(tmp_path / "b", stop)
+    with pytest.raises(KeyboardInterrupt):
+        optimise("p", torch.zeros(3), loss, 12, 0.3, cut, decay=True)
+    assert cut.state["step"] == 4  # the last checkpoint before the kill
+    resumed = run(tmp_path / "b")
+    resumed.state["history"] = cut.state["history"]
+    again = optimise("p", torch.zeros(3), loss, 12, 0.3, resumed, decay=True)
+    assert torch.equal(whole, again)
+    assert len(resumed.state["history"]["p"]) == 12
 
 
 def test_hairstyle_bank_is_cached(capture):
@@ -199,14 +214,12 @@ def test_candidates_are_ranked_by_coverage_as_much_as_by_spill(tmp_path):
     from recon.capture import load_capture
 
     cap = load_capture(tiny_capture(tmp_path / "cap", "long_straight", 3, 1500, views=6))
-    cfg = _tiny_config(interpolate=2).validate()
-    views = _resized_views(cap, cfg.max_image_size)
-    orient = _orientations(views, tmp_path / "o", False, reuse=False)
-    align = _alignment(cap, tmp_path / "o", 0, reuse=False)
+    cfg = _tiny_config(interpolate=2)
+    views = stages.load_views(cap, cfg.run.max_image_size)
+    orient = stages.orientations(views, tmp_path / "o" / "orient")
+    align = stages.alignment(cap, tmp_path / "o", cfg.run.seed)
     prior = GroomPrior.load()
-    scale = torch.as_tensor(align.per_axis_scale, dtype=torch.float32)
-    objective = Objective(_view_maps(views, orient, align, prior.head, cfg, "cpu"), scale,
-                          prior.head.sdf, cfg)  # fmt: skip
+    objective = stages.objective(views, orient, align, prior.head, cfg)
     truth = generate("long_straight", 3, roots="guide").strands.points
     roots = truth[:, :1]
     spilled = torch.cat([roots, truth[:, 1:] + torch.tensor([0.05, 0.0, 0.0])], 1)  # 5 cm aside
@@ -219,8 +232,6 @@ def test_candidates_are_ranked_by_coverage_as_much_as_by_spill(tmp_path):
     assert loss["short"] < loss["spilled"]  # the bias the ranking corrects
     assert score["truth"] < score["spilled"] < score["short"]
     assert candidate_score(objective, truth, torch.zeros_like(present)) == float("inf")
-    with pytest.raises(GroomfitError, match="coverage weight"):
-        _tiny_config(candidate_coverage_weight=-1.0)
 
 
 def test_bad_inputs(tmp_path, capture):
@@ -335,4 +346,5 @@ def test_cli_reconstruct_without_masks_needs_auto_masks(capture, tmp_path, capsy
     assert _cli("reconstruct", bare, "-o", tmp_path / "b", "--auto-masks", "--json", *flags) == 0
     assert json.loads(capsys.readouterr().out)["strands"] > 100
     state = json.loads((tmp_path / "b" / "checkpoints" / "state.json").read_text())
-    assert state["config"]["auto_masks"] and state["config"]["upsample"] == "nearest"
+    assert state["config"]["run"]["auto_masks"]
+    assert state["config"]["densify"]["upsample"] == "nearest"

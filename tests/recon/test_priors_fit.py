@@ -13,7 +13,8 @@ import pytest
 
 from prior import GroomfitError
 from prior.refine import RefineConfig
-from recon.fit import preset_config, reconstruct
+from recon.config import preset_config
+from recon.fit import reconstruct
 from tests.conftest import REPO, tiny_capture
 
 FAST = ["--hairstyle-steps", "4", "--strand-steps", "4", "--candidates", "2",

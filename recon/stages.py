@@ -1,0 +1,370 @@
+"""The stages of a reconstruction, each a function a script or a test can call.
+
+:func:`recon.fit.reconstruct` runs them in order (SPEC §3.9); a script can run
+any of them on its own, e.g. to score hairstyle candidates on a capture::
+
+    capture = load_capture(folder)
+    views = load_views(capture, cfg.run.max_image_size)
+    orient = orientations(views, work / "orient")
+    align = alignment(capture, work, cfg.run.seed)
+    obj = objective(views, orient, align, prior.head, cfg)
+
+The fit runs in the template head frame: the cameras are re-expressed there
+(:meth:`recon.align.HeadAlignment.head_frame_cameras`), the prior decodes
+there, and :func:`to_output` maps results back to the capture frame. The
+stages that optimise take a :class:`recon.optimise.RunState` so that they
+checkpoint and resume.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from prior import GroomfitError
+from recon.config import DensifyConfig, FitConfig, ObjectiveConfig
+from recon.objective import Objective, candidate_score, drift, outside_fraction
+from recon.optimise import RunState, optimise
+from recon.project import ViewMaps
+
+__all__ = [
+    "alignment",
+    "choose_hairstyle",
+    "curves",
+    "densify",
+    "export",
+    "fit_hairstyle",
+    "fit_strands",
+    "hairstyle_candidates",
+    "load_views",
+    "objective",
+    "orientations",
+    "prune_outside",
+    "report",
+    "to_output",
+    "view_maps",
+]
+
+
+# ----------------------------------------------------------------------------- (0) load
+
+
+def load_views(capture, max_size: int) -> list:
+    """The capture's views (:class:`recon.capture.View`) downscaled so the long
+    side fits ``max_size`` pixels (images INTER_AREA, masks nearest)."""
+    import cv2
+
+    from recon.capture import View
+
+    views = []
+    for v in capture.views:
+        h, w = v.mask.shape
+        f = min(1.0, max_size / max(h, w))
+        if f < 1.0:
+            nh, nw = max(1, round(h * f)), max(1, round(w * f))
+            img = cv2.resize(v.image, (nw, nh), interpolation=cv2.INTER_AREA)
+            mask = (
+                cv2.resize(v.mask.astype(np.uint8), (nw, nh), interpolation=cv2.INTER_NEAREST) > 0
+            )
+            views.append(View(v.camera.resized(nh, nw), img, mask, v.stem))
+        else:
+            views.append(v)
+    return views
+
+
+def orientations(
+    views, folder: Path, *, progress: bool = False, reuse: bool = False
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``[(theta (H, W), confidence (H, W))]`` of every view, saved in ``folder``
+    (:func:`recon.orientation.save_orientation`); with ``reuse``, maps already
+    there with the view's size are read instead of computed."""
+    from tqdm import tqdm
+
+    from recon.orientation import load_orientation, orientation_maps, save_orientation
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    result = []
+    for v in tqdm(views, desc="orientation", unit="view", disable=not progress):
+        if reuse:
+            try:
+                theta, conf = load_orientation(folder, v.stem)
+                if theta.shape == v.mask.shape:
+                    result.append((theta, conf))
+                    continue
+            except (GroomfitError, OSError, ValueError):
+                pass
+        theta, conf = orientation_maps(v.image[None], v.mask[None])
+        theta, conf = np.asarray(theta[0]), np.asarray(conf[0])
+        save_orientation(folder, v.stem, theta, conf)
+        result.append((theta, conf))
+    return result
+
+
+# ----------------------------------------------------------------------------- (1) align
+
+
+def alignment(capture, out: Path, seed: int, *, reuse: bool = False):
+    """The template head placed in the capture (:class:`recon.align.HeadAlignment`),
+    written to ``out/head_transform.json``. A ``head_transform.json`` in the
+    capture overrides the solver; with ``reuse`` the one in ``out`` is read."""
+    from recon.align import align_head, load_head_alignment, save_head_transform
+
+    saved = Path(out) / "head_transform.json"
+    if reuse and saved.is_file():
+        return load_head_alignment(saved)
+    if (capture.root / "head_transform.json").is_file():
+        result = load_head_alignment(capture.root / "head_transform.json")
+    else:
+        result = align_head(
+            points=capture.points,
+            masks=[v.mask for v in capture.views] if capture.points is None else None,
+            cameras=capture.cameras,
+            seed=seed,
+        )
+    save_head_transform(saved, result)
+    return result
+
+
+def view_maps(
+    views, orients, align, head, cfg: ObjectiveConfig, seed: int, device
+) -> list[ViewMaps]:
+    """The per-view targets of the objective in the template head frame: the
+    orientation field, the outside-distance map, ``cfg.coverage_pixels`` mask
+    pixels (seeded) and the head's depth map."""
+    import cv2
+
+    from recon.project import head_depth, orientation_field
+
+    cams = align.head_frame_cameras([v.camera for v in views])
+    scale = torch.as_tensor(align.per_axis_scale, dtype=torch.float64)
+    verts = torch.from_numpy(np.asarray(head.mesh.vertices)) * scale
+    faces = torch.from_numpy(np.asarray(head.mesh.faces))
+    rng = np.random.default_rng([seed, 11])
+    maps = []
+    for v, cam, (theta, conf) in zip(views, cams, orients, strict=True):
+        mask = v.mask.astype(bool)
+        if not mask.any():
+            raise GroomfitError(f"view {v.stem}: the hair mask is empty")
+        outside = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 5)
+        rows, cols = np.nonzero(mask)
+        pick = rng.choice(len(rows), size=min(cfg.coverage_pixels, len(rows)), replace=False)
+        pick.sort()
+        maps.append(
+            ViewMaps(
+                camera=cam,
+                field=orientation_field(theta, conf, mask).to(device),
+                outside=torch.from_numpy(outside).to(device),
+                mask_pixels=torch.from_numpy(
+                    np.stack([cols[pick], rows[pick]], 1).astype(np.float32)
+                ).to(device),
+                head_depth=head_depth(cam, verts, faces).to(device),
+            )
+        )
+    return maps
+
+
+def objective(views, orients, align, head, cfg: FitConfig, device="cpu") -> Objective:
+    """The fit's :class:`recon.objective.Objective` over ``views``."""
+    maps = view_maps(views, orients, align, head, cfg.objective, cfg.run.seed, device)
+    scale = torch.as_tensor(align.per_axis_scale, dtype=torch.float32, device=device)
+    return Objective(maps, scale, head.sdf.to(device), cfg.objective)
+
+
+# ----------------------------------------------------------------------------- (2) hairstyle
+
+
+def hairstyle_candidates(prior, cfg: FitConfig, progress: bool = False) -> torch.Tensor:
+    """``(K, H)`` starting hairstyle codes: ``cfg.steps.candidates`` prior samples,
+    the mean, and (``cfg.steps.bank``) the encoded procedural bank."""
+    from recon.hairstyle_bank import hairstyle_bank
+
+    device = prior.roots.device
+    s = cfg.steps
+    cands = [prior.hairstyle_candidates(cfg.run.seed, s.candidates)] if s.candidates else []
+    cands.append(torch.zeros(1, prior.hairstyle_size, device=device))  # the mean
+    if s.bank:
+        cands.append(hairstyle_bank(prior, progress=progress).to(device))
+    return torch.cat(cands)
+
+
+@torch.no_grad()
+def choose_hairstyle(prior, obj: Objective, codes: torch.Tensor) -> tuple[int, list[float]]:
+    """The index of the best of ``codes (K, H)`` by :func:`recon.objective.candidate_score`
+    (decoded 16 at a time) and every score."""
+    scores = []
+    for i in range(0, len(codes), 16):
+        g = prior.decode_hairstyle(codes[i : i + 16])
+        for s, p in zip(g.strands, g.present, strict=True):
+            scores.append(candidate_score(obj, s, p))
+    return int(np.argmin(scores)), scores
+
+
+def _hairstyle_start(prior, obj: Objective, cfg: FitConfig, run: RunState) -> torch.Tensor:
+    """``(1, H)``: the best candidate, chosen once and checkpointed."""
+    init = run.ckpt.load_tensors("hairstyle_init")
+    if init is not None:
+        return init["u"].to(prior.roots.device)
+    codes = hairstyle_candidates(prior, cfg, progress=run.progress)
+    best, scores = choose_hairstyle(prior, obj, codes)
+    u0 = codes[best][None]
+    run.ckpt.save_tensors("hairstyle_init", {"u": u0})
+    run.state["hairstyle_candidates"] = {
+        "tried": len(scores),
+        "best": best,
+        "best_score": round(scores[best], 5),
+    }
+    run.save()
+    run.log(f"[hairstyle] best of {len(scores)} candidates: #{best}, score {scores[best]:.4f}")
+    return u0
+
+
+def fit_hairstyle(prior, obj: Objective, cfg: FitConfig, run: RunState) -> torch.Tensor:
+    """Stage 2: the hairstyle code ``(1, H)``, gradient descent from the best
+    candidate in a trust region around its decoding."""
+    u0 = _hairstyle_start(prior, obj, cfg, run)
+    with torch.no_grad():
+        anchor = prior.decode_hairstyle(u0).strands[0]
+    weight = cfg.objective.anchor_weight
+
+    def loss(u, step):
+        g = prior.decode_hairstyle(u)
+        total, terms = obj(g.strands[0], g.present[0])
+        reg = prior.hairstyle_regulariser(u) + weight * drift(g.strands[0], anchor)
+        return total + reg, terms
+
+    return optimise("hairstyle", u0, loss, cfg.steps.hairstyle_steps, cfg.steps.lr_hairstyle, run)
+
+
+# ----------------------------------------------------------------------------- (3) strands
+
+
+def fit_strands(
+    prior, obj: Objective, u: torch.Tensor | None, cfg: FitConfig, run: RunState
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Stage 3: the per-guide codes ``(T, D)`` and which guides have hair ``(T,)``.
+
+    Starts from ``u``'s decoding, in its trust region, or (``u`` None: a prior
+    without a hairstyle code) from the prior's own start without one. In
+    ``hairstyle`` mode the start is returned unfitted.
+    """
+    device = prior.roots.device
+    if u is not None:
+        with torch.no_grad():
+            g = prior.decode_hairstyle(u)
+        present, latents, anchor = g.present[0].clone(), g.latents[0], g.strands[0]
+    else:
+        present = torch.ones(len(prior.texels), dtype=torch.bool, device=device)
+        latents, anchor = prior.initial_strands().to(device), None
+    if cfg.run.mode != "full":
+        return latents, present
+    weight = cfg.objective.anchor_weight
+
+    def loss(z, step):
+        strands = prior.decode_strands(z[None])[0]
+        total, terms = obj(strands, present)
+        if anchor is not None:
+            total = total + weight * drift(strands[present], anchor[present])
+        return total + prior.strand_regulariser(z, present), terms
+
+    steps = round(cfg.steps.strand_steps * prior.strand_steps_scale)
+    lr = cfg.steps.lr_strands if cfg.steps.lr_strands is not None else prior.strand_lr
+    return optimise("strands", latents, loss, steps, lr, run), present
+
+
+@torch.no_grad()
+def prune_outside(
+    guides: torch.Tensor, present: torch.Tensor, obj: Objective, threshold: float
+) -> tuple[torch.Tensor, int]:
+    """``present`` without the guides of which more than ``threshold`` of the
+    seen points lie outside the masks (never all of them), and how many went."""
+    if threshold >= 1.0:
+        return present, 0
+    drop = present & (outside_fraction(guides, obj) > threshold)
+    if int(drop.sum()) < int(present.sum()):
+        return present & ~drop, int(drop.sum())
+    return present, 0
+
+
+# ----------------------------------------------------------------------------- (4) densify
+
+
+def densify(prior, guides: torch.Tensor, present: torch.Tensor, cfg: DensifyConfig,
+            run: RunState):  # fmt: skip
+    """Stage 4: guides ``(T, 100, 3)`` -> the dense groom (:class:`prior.strands.Strands`,
+    template frame) and the densification report."""
+    run.log(f"[densify] {int(present.sum())} guides ({cfg.upsample})")
+    return prior.densify(
+        guides.cpu(), present.cpu(), method=cfg.upsample, frame=cfg.upsample_frame,
+        refine=cfg.refine,
+        progress=lambda s, sec, n: run.log(f"[densify] {s}: {n} strands, {sec:.1f} s"),
+    )  # fmt: skip
+
+
+# ----------------------------------------------------------------------------- (6) export
+
+
+def to_output(points: np.ndarray, align, frame: str) -> np.ndarray:
+    """Template-frame points ``(..., 3)`` in the export ``frame`` (``capture`` or ``head``)."""
+    if frame == "head":
+        return np.asarray(points, dtype=np.float64)
+    return align.to_capture(points)
+
+
+def curves(points: np.ndarray):
+    """``(N, L, 3)`` -> :class:`prior.strands.Curves` of N strands of L points."""
+    from prior.strands import Curves
+
+    n, length, _ = points.shape
+    return Curves(points.reshape(-1, 3), np.full(n, length))
+
+
+def export(out: Path, dense: np.ndarray, guides: np.ndarray, codes: dict, cfg: FitConfig,
+           align) -> dict[str, Path]:  # fmt: skip
+    """Stage 6's files: ``groom.usd`` (+ ``groom.abc`` with the Alembic extra) of
+    ``dense (N, 100, 3)`` and ``guides.usd`` of ``guides (T, 100, 3)``, both
+    already in the export frame, and ``codes.safetensors`` (template frame).
+    Returns name -> path."""
+    from prior.formats import alembic, write_curves
+    from prior.model import save_codes
+
+    out = Path(out)
+    paths = {"groom_usd": out / "groom.usd"}
+    groom = curves(dense.astype(np.float32))
+    write_curves(paths["groom_usd"], groom)
+    if alembic.available():
+        paths["groom_abc"] = out / "groom.abc"
+        write_curves(paths["groom_abc"], groom)
+    paths["guides_usd"] = out / "guides.usd"
+    write_curves(paths["guides_usd"], curves(guides.astype(np.float32)))
+    paths["codes"] = out / "codes.safetensors"
+    save_codes(paths["codes"], codes, prior=cfg.run.prior, mode=cfg.run.mode, frame="template")
+    return paths
+
+
+def report(out: Path, views, orients, dense: np.ndarray, align, head, cfg: FitConfig,
+           metrics: dict, history: dict) -> list[dict]:  # fmt: skip
+    """Per-view metrics and ``report.html`` of ``dense (N, 100, 3)`` (export
+    frame), drawn on at most 20K strands (seeded)."""
+    import trimesh
+
+    from recon.report import view_metrics, write_report
+
+    rng = np.random.default_rng(cfg.run.seed)
+    sub = (
+        dense
+        if len(dense) <= 20000
+        else dense[np.sort(rng.choice(len(dense), 20000, replace=False))]
+    )
+    sub_capture = align.to_capture(sub) if cfg.run.export_frame == "head" else sub
+    mesh = trimesh.Trimesh(
+        align.to_capture(np.asarray(head.mesh.vertices)), head.mesh.faces, process=False
+    )
+    rows = view_metrics(sub_capture, views, orients, head_mesh=mesh)
+    write_report(
+        out, views=views, strands=sub_capture, orientations=orients,
+        metrics=dict(metrics, views=rows), history=history, head_mesh=mesh,
+    )  # fmt: skip
+    return rows
