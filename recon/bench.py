@@ -596,7 +596,8 @@ def prior_figure(
     from prior.head import template_head
     from recon.align import load_head_alignment
     from recon.capture import load_capture
-    from recon.report import draw_strands, project_strands
+    from recon.report import draw_strands
+    from recon.strand_view import project_strands
 
     capture = load_capture(capture_dir)
     v = capture.views[min(view, len(capture.views) - 1)]

@@ -1,4 +1,4 @@
-"""Reconstruction metrics: point-wise precision, recall, F1 and Chamfer distance.
+"""Point-wise 3D metrics against the ground truth: precision, recall, F1, Chamfer distance.
 
 The protocol of Neural Haircut (Sklyarova et al. 2023) and HairGS: strands are
 compared point to point, never strand to strand, so strand order, strand count

@@ -1,5 +1,6 @@
 """Reconstruction metrics: the protocol's definitions on hand-made cases, the fast
-scorer against the brute-force reference, input checks and ``groomfit eval recon``."""
+scorer against the brute-force reference, input checks and ``groomfit eval recon``;
+per-view metrics on a rendered capture."""
 
 import json
 
@@ -12,9 +13,19 @@ from prior import GroomfitError
 from prior.formats import write_curves
 from prior.strands import Curves, Strands
 from prior.synth import generate
-from recon import metrics
-from recon.metrics import THRESHOLDS, metric_keys, point_tangents, reference_scores, scores
+from recon.metrics import (
+    THRESHOLDS,
+    footprint,
+    footprint_radius,
+    metric_keys,
+    point_tangents,
+    points,
+    reference_scores,
+    scores,
+    view_metrics,
+)
 from tests.conftest import random_curves, run_cli
+from tests.recon.views_scene import curtain_scene
 
 TAGS = ("2mm_20deg", "3mm_30deg", "4mm_40deg")
 MM = 1e-3
@@ -132,8 +143,8 @@ def _random_set(rng, strands: int, box: float):
 @pytest.mark.parametrize("seed", range(6))
 def test_equals_brute_force_on_random_sets(seed, monkeypatch):
     balls = []
-    real_ball = metrics._ball
-    monkeypatch.setattr(metrics, "_ball", lambda q, *a: balls.append(len(q)) or real_ball(q, *a))
+    real_ball = points._ball
+    monkeypatch.setattr(points, "_ball", lambda q, *a: balls.append(len(q)) or real_ball(q, *a))
     rng = np.random.default_rng(seed)
     box = (4.0, 8.0, 15.0)[seed % 3]
     pred, gt = _random_set(rng, 120, box), _random_set(rng, 90, box)
@@ -158,7 +169,7 @@ def test_match_beyond_the_k_nearest_needs_the_ball_query():
     crowd = [np.array([c, c + [0.0, 0.0, 0.3 * MM]]) for c in rng.uniform(-0.4, 0.4, (40, 3)) * MM]
     far = np.array([[0.0, 1.9, 0.0], [1.0, 1.9, 0.0]]) * MM
     gt = [*crowd, far]
-    assert len(crowd) > max(metrics._TIERS)
+    assert len(crowd) > max(points._TIERS)
     s = scores(pred, gt)
     assert s["precision_2mm_20deg"] == 1.0
     assert scores(pred, crowd)["precision_4mm_40deg"] == 0.0
@@ -278,3 +289,57 @@ def test_cli_eval_recon_bad_input_exits_2(tmp_path, capsys):
         assert main(argv) == 2, argv
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and "error" in err
+
+
+# --------------------------------------------------------------------------- per-view metrics
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return curtain_scene()
+
+
+def test_view_metrics_agree_with_a_render_of_the_same_strands(scene):
+    strands, head, views, orients = scene
+    rows = view_metrics(strands, views, orients, head_mesh=head)
+    assert [r["view"] for r in rows] == ["view_0", "view_1", "view_2"]
+    for r in rows[:2]:
+        assert r["orientation_error_deg"] < 3.0, r
+        assert r["orientation_pixels"] > 1000, r
+        assert r["mask_iou"] > 0.85 and r["coverage"] > 0.95 and r["precision"] > 0.85, r
+    # the camera behind everything sees no strand: nothing to compare
+    away = rows[2]
+    assert away["orientation_error_deg"] is None and away["orientation_pixels"] == 0
+    assert away["mask_iou"] == 0.0 and away["coverage"] == 0.0 and away["precision"] is None
+    # orientations rotated by 90 degrees are far off
+    turned = [(np.remainder(t + np.pi / 2, np.pi), c) for t, c in orients]
+    rows_t = view_metrics(strands, views[:2], turned[:2], head_mesh=head)
+    assert all(r["orientation_error_deg"] > 80 for r in rows_t)
+    assert rows_t[0]["mask_iou"] == pytest.approx(rows[0]["mask_iou"])
+    # strands moved off the hair lose their IoU
+    moved = strands + np.array([0.06, 0.0, 0.0])
+    off = view_metrics(moved, views[:1], orients[:1], head_mesh=head)[0]
+    assert off["mask_iou"] < 0.65 and off["coverage"] < 0.8
+    # a subset of the strands gives nearly the same numbers
+    sub = view_metrics(strands, views[:1], orients[:1], head_mesh=head, max_strands=120)[0]
+    assert sub["orientation_error_deg"] < 3.0 and sub["coverage"] > 0.9
+
+
+def test_view_metrics_checks_its_inputs(scene):
+    strands, head, views, orients = scene
+    with pytest.raises(ValueError):
+        view_metrics(strands, views, orients[:2])
+    with pytest.raises(ValueError):
+        view_metrics(strands[..., :2], views, orients)
+    bad = [(t[:-1], c) for t, c in orients]
+    with pytest.raises(ValueError):
+        view_metrics(strands, views, bad)
+
+
+def test_footprint_radius_scales_with_width():
+    assert footprint_radius(512) == 2 and footprint_radius(1024) == 4
+    assert footprint_radius(100) == 1
+    cov = np.zeros((40, 512), bool)
+    cov[20, 100] = True
+    foot = footprint(cov)
+    assert foot[20, 98] and foot[18, 100] and not foot[20, 97] and not foot[17, 100]
