@@ -28,6 +28,8 @@ def random_similarity(seed: int) -> np.ndarray:
     axis = rng.normal(size=3)
     axis /= np.linalg.norm(axis)
     angle = np.radians(rng.uniform(-20, 20))
+    # Rodrigues by hand: kornia's axis_angle_to_rotation_matrix differs in the last bit
+    # for half the seeds, which would move every benchmark scene's frame
     k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
     R = np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
     m = np.eye(4)

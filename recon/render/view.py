@@ -181,6 +181,7 @@ def _head_points(cam: Camera, depth: torch.Tensor, head_px: torch.Tensor, rng) -
     u = (px % W).float()
     v = (px // W).float()
     z = depth.reshape(-1)[px]
+    # not kornia's unproject_points: it differs by ~5e-8 m, moving the capture's sparse points
     Kinv = torch.linalg.inv(torch.as_tensor(cam.K, dtype=torch.float32))
     rays = torch.stack([u, v, torch.ones_like(u)], 1) @ Kinv.T
     cam_pts = rays * z[:, None]
