@@ -350,7 +350,8 @@ def report(out: Path, views, orients, dense: np.ndarray, align, head, cfg: FitCo
     frame), drawn on at most 20K strands (seeded)."""
     import trimesh
 
-    from recon.report import view_metrics, write_report
+    from recon.metrics import view_metrics
+    from recon.report import write_report
 
     rng = np.random.default_rng(cfg.run.seed)
     sub = (
