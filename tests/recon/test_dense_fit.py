@@ -229,19 +229,3 @@ def test_dense_fit_is_skipped_in_hairstyle_mode(capture, tmp_path):
 def test_bad_dense_settings(kw, match):
     with pytest.raises(GroomfitError, match=match):
         _config(**kw)
-
-
-def test_cli_dense_steps(capture, tmp_path, capsys):
-    from apps.cli import main
-
-    flags = ["--hairstyle-steps", "1", "--strand-steps", "1", "--candidates", "1",
-             "--duplicates", "1", "--wisps", "0", "--max-image-size", "96", "--no-report"]  # fmt: skip
-    out = tmp_path / "cli"
-    assert main(["reconstruct", str(capture), "-o", str(out), "--json", "--dense-steps", "2",
-                 *flags]) == 0  # fmt: skip
-    assert json.loads(capsys.readouterr().out)["stage_seconds"]["dense_fit"] > 0
-    m = json.loads((out / "metrics.json").read_text())
-    assert m["dense_fit"]["steps"] == 2 and len(m["history"]["dense_fit"]) == 2
-    assert main(["reconstruct", str(capture), "-o", str(tmp_path / "bad"), "--dense-steps", "-1",
-                 *flags]) == 2  # fmt: skip
-    assert "dense-steps" in capsys.readouterr().err

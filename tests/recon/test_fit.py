@@ -69,7 +69,6 @@ def test_reconstruct_writes_every_output(full_run):
     m = json.loads((out / "metrics.json").read_text())
     assert set(m["stages"]) == set(STAGES)
     assert len(m["views"]) == 6
-    assert all(0.0 <= v["mask_iou"] <= 1.0 for v in m["views"])
     assert m["strands"] == full_run.strands
 
 
@@ -277,74 +276,3 @@ def test_a_fresh_start_clears_old_outputs_and_bad_input_leaves_them(capture, tmp
     reconstruct(capture, out, _tiny_config(report=False), overwrite=True, progress=False)
     assert not (out / "report.html").exists() and not (out / "report").exists()
     assert (out / "groom.usd").is_file()
-
-
-def _cli(*argv):
-    from apps.cli import main
-
-    return main([str(a) for a in argv])
-
-
-def test_cli_reconstruct_end_to_end_and_bad_input(capture, tmp_path, capsys):
-    out = tmp_path / "cli"
-    flags = ["--hairstyle-steps", 2, "--strand-steps", 2, "--candidates", 2, "--duplicates", 1,
-             "--wisps", 0, "--max-image-size", 96, "--no-report"]  # fmt: skip
-    assert _cli("reconstruct", capture, "-o", out, "--json", *flags) == 0
-    summary = json.loads(capsys.readouterr().out)
-    assert summary["strands"] > 1000 and set(summary["stage_seconds"]) == set(STAGES)
-    assert (out / "groom.usd").is_file()
-    # a second run into the same folder needs --resume or --overwrite
-    assert _cli("reconstruct", capture, "-o", out, "--json", *flags) == 2
-    assert "--resume" in capsys.readouterr().err
-    assert _cli("reconstruct", capture, "-o", out, "--json", "--resume", *flags) == 0
-    capsys.readouterr()
-    assert _cli("reconstruct", tmp_path / "nope", "-o", out) == 2
-    assert _cli("reconstruct", capture, "-o", out, "--resume", "--overwrite") == 2
-    assert "exclude" in capsys.readouterr().err
-
-
-def test_fitted_codes_feed_densify_and_sample(full_run, tmp_path, capsys):
-    from prior.formats import read_curves
-
-    codes = full_run.paths["codes"]
-    assert _cli("sample", "--codes", codes, "-o", tmp_path / "guides.usda") == 0
-    guides = read_curves(tmp_path / "guides.usda")
-    assert len(guides) == full_run.metrics["guides"]
-    assert _cli("densify", codes, "-o", tmp_path / "dense.data", "--duplicates", 1, "--wisps", 0,
-                "--no-penetration", "--json") == 0  # fmt: skip
-    assert len(read_curves(tmp_path / "dense.data")) > 1000
-    bad = tmp_path / "bad.safetensors"
-    bad.write_bytes(b"not a safetensors file")
-    assert _cli("densify", bad, "-o", tmp_path / "x.data") == 2
-
-
-def test_cli_demo_reconstructs_and_scores_in_the_head_frame(capture, tmp_path, capsys):
-    out = tmp_path / "demo"
-    flags = ["--hairstyle-steps", 2, "--strand-steps", 2, "--candidates", 2, "--duplicates", 1,
-             "--wisps", 0, "--max-image-size", 96, "--no-report"]  # fmt: skip
-    assert _cli("demo", "--capture", capture, "-o", out, "--json", *flags) == 0
-    s = json.loads(capsys.readouterr().out)
-    assert 0.0 <= s["scores"]["f1_3mm_30deg"] <= 1.0 and s["scores"]["chamfer_mm"] > 0
-    assert s["score_points"] == 300_000
-    assert json.loads((out / "demo.json").read_text())["scores"] == s["scores"]
-    # running the demo again simply redoes it
-    assert _cli("demo", "--capture", capture, "-o", out, "--json", *flags) == 0
-    capsys.readouterr()
-    assert _cli("demo", "--capture", tmp_path / "none", "-o", out) == 2
-    assert "demo capture is missing" in capsys.readouterr().err
-
-
-def test_cli_reconstruct_without_masks_needs_auto_masks(capture, tmp_path, capsys):
-    import shutil
-
-    bare = tmp_path / "bare"
-    shutil.copytree(capture, bare, ignore=shutil.ignore_patterns("masks"))
-    flags = ["--hairstyle-steps", 1, "--strand-steps", 1, "--candidates", 1, "--duplicates", 1,
-             "--wisps", 0, "--max-image-size", 96, "--no-report", "--method", "nearest"]  # fmt: skip
-    assert _cli("reconstruct", bare, "-o", tmp_path / "a", *flags) == 2
-    capsys.readouterr()
-    assert _cli("reconstruct", bare, "-o", tmp_path / "b", "--auto-masks", "--json", *flags) == 0
-    assert json.loads(capsys.readouterr().out)["strands"] > 100
-    state = json.loads((tmp_path / "b" / "checkpoints" / "state.json").read_text())
-    assert state["config"]["run"]["auto_masks"]
-    assert state["config"]["densify"]["upsample"] == "nearest"

@@ -1,0 +1,77 @@
+"""groomfit reconstruct end to end on a tiny rendered capture: outputs, the
+run-folder rules (--resume / --overwrite), stage 5's flag, missing masks,
+and the fitted codes feeding densify and sample."""
+
+from __future__ import annotations
+
+import json
+
+from recon.fit import STAGES
+from tests.apps.conftest import FAST, cli
+
+
+def test_cli_reconstruct_end_to_end_and_bad_input(capture, tmp_path, capsys):
+    from prior.formats import read_curves
+
+    out = tmp_path / "cli"
+    assert cli("reconstruct", capture, "-o", out, "--json", *FAST) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["strands"] > 1000 and set(summary["stage_seconds"]) == set(STAGES)
+    assert len(read_curves(out / "groom.usd")) == summary["strands"]
+    # a second run into the same folder needs --resume or --overwrite
+    assert cli("reconstruct", capture, "-o", out, "--json", *FAST) == 2
+    assert "--resume" in capsys.readouterr().err
+    assert cli("reconstruct", capture, "-o", out, "--json", "--resume", *FAST) == 0
+    capsys.readouterr()
+    assert cli("reconstruct", tmp_path / "nope", "-o", out) == 2
+    assert cli("reconstruct", capture, "-o", out, "--resume", "--overwrite") == 2
+    assert "exclude" in capsys.readouterr().err
+    # flags reach the config the checkpoint records
+    state = json.loads((out / "checkpoints" / "state.json").read_text())
+    assert state["config"]["steps"]["hairstyle_steps"] == 2
+    assert (
+        state["config"]["densify"]["refine"]["wisps"] == 0 and not state["config"]["run"]["report"]
+    )
+
+
+def test_fitted_codes_feed_densify_and_sample(capture, tmp_path, capsys):
+    from prior.formats import read_curves
+
+    out = tmp_path / "run"
+    assert cli("reconstruct", capture, "-o", out, "--json", "--quiet", *FAST) == 0
+    fitted = json.loads(capsys.readouterr().out)
+    codes = out / "codes.safetensors"
+    assert cli("sample", "--codes", codes, "-o", tmp_path / "guides.usda") == 0
+    guides = read_curves(tmp_path / "guides.usda")
+    assert len(guides) == fitted["guides"] == len(read_curves(out / "guides.usd"))
+    assert cli("densify", codes, "-o", tmp_path / "dense.data", "--duplicates", 1, "--wisps", 0,
+                "--no-penetration", "--json") == 0  # fmt: skip
+    assert len(read_curves(tmp_path / "dense.data")) > 1000
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(b"not a safetensors file")
+    assert cli("densify", bad, "-o", tmp_path / "x.data") == 2
+
+
+def test_cli_dense_steps(capture, tmp_path, capsys):
+    out = tmp_path / "cli"
+    assert cli("reconstruct", capture, "-o", out, "--json", "--dense-steps", 2, *FAST) == 0
+    assert json.loads(capsys.readouterr().out)["stage_seconds"]["dense_fit"] > 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["dense_fit"]["steps"] == 2 and len(m["history"]["dense_fit"]) == 2
+    assert cli("reconstruct", capture, "-o", tmp_path / "bad", "--dense-steps", -1, *FAST) == 2
+    assert "dense-steps" in capsys.readouterr().err
+
+
+def test_cli_reconstruct_without_masks_needs_auto_masks(capture, tmp_path, capsys):
+    import shutil
+
+    bare = tmp_path / "bare"
+    shutil.copytree(capture, bare, ignore=shutil.ignore_patterns("masks"))
+    flags = [*FAST, "--method", "nearest"]
+    assert cli("reconstruct", bare, "-o", tmp_path / "a", *flags) == 2
+    capsys.readouterr()
+    assert cli("reconstruct", bare, "-o", tmp_path / "b", "--auto-masks", "--json", *flags) == 0
+    assert json.loads(capsys.readouterr().out)["strands"] > 100
+    state = json.loads((tmp_path / "b" / "checkpoints" / "state.json").read_text())
+    assert state["config"]["run"]["auto_masks"]
+    assert state["config"]["densify"]["upsample"] == "nearest"
