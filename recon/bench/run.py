@@ -1,0 +1,191 @@
+"""Running the benchmark: every (scene, method) in a fresh process, then scored.
+
+Each run is a spawned process so ``seconds`` and ``peak_rss_mb`` are its own;
+it writes ``pred.ply`` and ``result.json`` into its run folder
+(:func:`run_dir`). Scoring (:func:`recon.metrics.scores`, plus the messiness
+difference to the ground truth) happens afterwards in the parent, against
+``gt/groom.*``.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import time
+from pathlib import Path
+
+import numpy as np
+
+from prior import GroomfitError
+from prior.strands import Curves
+from recon.bench.methods import DEFAULT_METHODS, resolve_method
+from recon.bench.scenes import SCENES, BenchScene, build_scene, real_dev_dir
+
+__all__ = ["peak_rss_mb", "run_dir", "run_method", "run_bench", "messiness_mm", "strands_100"]
+
+
+def peak_rss_mb() -> float:
+    """This process's peak resident memory in MB.
+
+    Linux: ``VmHWM`` of ``/proc/self/status``, which starts afresh at exec;
+    ``ru_maxrss`` would carry the peak of the parent a spawned worker was
+    forked from. Elsewhere ``ru_maxrss`` (kB on Linux/BSD, bytes on macOS).
+    """
+    import resource
+    import sys
+
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak / 2**20 if sys.platform == "darwin" else peak / 1024
+
+
+def run_dir(scene_root: Path, scene: str, method: str) -> Path:
+    """``scene_root/runs/<scene>/<method>`` (``:`` of ``prior:NAME`` as ``-``)."""
+    return Path(scene_root) / "runs" / scene / method.replace(":", "-")
+
+
+def _worker(name: str, capture_dir: str, work: str, result: str) -> None:
+    """The spawned process of :func:`run_method` (a module-level function, so
+    the ``spawn`` start method can import it by name)."""
+    from prior.formats import write_curves
+
+    start = time.perf_counter()
+    groom = resolve_method(name)(Path(capture_dir), Path(work))
+    seconds = time.perf_counter() - start
+    write_curves(Path(work) / "pred.ply", groom, "m")
+    Path(result).write_text(json.dumps({"seconds": seconds, "peak_rss_mb": peak_rss_mb()}))
+
+
+def run_method(name: str, capture_dir: Path, work: Path) -> tuple[Curves, dict]:
+    """Run method ``name`` on a capture in a fresh process.
+
+    Returns the predicted groom and ``{"seconds", "peak_rss_mb"}``.
+    """
+    from prior.formats import read_curves
+
+    resolve_method(name)  # unknown names fail here, not in the worker
+    work = Path(work)
+    work.mkdir(parents=True, exist_ok=True)
+    result = work / "result.json"
+    result.unlink(missing_ok=True)
+    proc = mp.get_context("spawn").Process(
+        target=_worker, args=(name, str(capture_dir), str(work), str(result))
+    )
+    proc.start()
+    proc.join()
+    if proc.exitcode != 0 or not result.is_file():
+        raise RuntimeError(f"method {name} failed on {capture_dir} (exit code {proc.exitcode})")
+    return read_curves(work / "pred.ply"), json.loads(result.read_text())
+
+
+def _chosen_scenes(scenes: list[str] | None, specs: tuple[BenchScene, ...]) -> list[BenchScene]:
+    if scenes is not None:
+        unknown = set(scenes) - {s.name for s in specs}
+        if unknown:
+            raise GroomfitError(
+                f"unknown scene(s) {', '.join(sorted(unknown))}; known: "
+                + ", ".join(s.name for s in specs)
+            )
+    return [s for s in specs if scenes is None or s.name in scenes]
+
+
+def _score(pred: Curves, gt: Curves, usage: dict, max_points: int | None) -> dict:
+    """The metrics of one run: :func:`recon.metrics.scores`, the messiness
+    difference to the truth, and the run's usage rounded to 3 decimals."""
+    from recon.metrics import scores
+
+    metrics = scores(pred, gt, max_points=max_points)
+    metrics["messiness_rel_mm"] = messiness_mm(pred) - messiness_mm(gt)
+    metrics.update({k: round(float(v), 3) for k, v in usage.items()})
+    return metrics
+
+
+def run_bench(
+    scene_root: Path,
+    methods: list[str] | None = None,
+    scenes: list[str] | None = None,
+    cfg=None,
+    *,
+    scene_specs: tuple[BenchScene, ...] = SCENES,
+    max_points: int | None = None,
+    progress: bool = True,
+    reuse: bool = False,
+) -> dict:
+    """Render (or reuse) the scenes, run every method, score.
+
+    ``scene_specs`` replaces the scene set (tests, custom studies). With
+    ``reuse``, a (scene, method) whose run folder already holds a finished
+    prediction (``pred.ply`` + ``result.json``, e.g. from an interrupted
+    bench) is scored again instead of rerun; its seconds and peak RSS are
+    those of that run.
+
+    Returns ``{"methods": {NAME: {METRIC: mean}}, "scenes": {SCENE: {NAME:
+    {METRIC: value}}}}`` with the metric keys of :func:`recon.metrics.scores`
+    plus ``messiness_rel_mm``, ``seconds`` and ``peak_rss_mb``. Scenes whose
+    data is missing (the real grooms without ``../shared``) are skipped with a
+    message.
+    """
+    from prior.formats import read_curves
+
+    methods = list(methods or DEFAULT_METHODS)
+    for m in methods:
+        resolve_method(m)
+    out: dict = {"methods": {}, "scenes": {}}
+    for scene in _chosen_scenes(scenes, scene_specs):
+        if scene.category is None and real_dev_dir() is None:
+            print(f"bench: skipping {scene.name} (../shared/data/real-dev is not present)")
+            continue
+        if progress:
+            print(f"bench: scene {scene.name}", flush=True)
+        capture = build_scene(scene, scene_root, cfg, progress=progress)
+        gt = read_curves(next((capture / "gt").glob("groom.*")))
+        out["scenes"][scene.name] = {}
+        for m in methods:
+            work = run_dir(scene_root, scene.name, m)
+            if reuse and (work / "result.json").is_file() and (work / "pred.ply").is_file():
+                pred = read_curves(work / "pred.ply")
+                usage = json.loads((work / "result.json").read_text())
+            else:
+                pred, usage = run_method(m, capture, work)
+            metrics = _score(pred, gt, usage, max_points)
+            out["scenes"][scene.name][m] = metrics
+            if progress:
+                print(
+                    f"  {m}: f1_3mm_30deg {metrics['f1_3mm_30deg']:.3f}  "
+                    f"chamfer {metrics['chamfer_mm']:.1f} mm  {usage['seconds']:.1f} s",
+                    flush=True,
+                )
+    for m in methods:
+        rows = [s[m] for s in out["scenes"].values() if m in s]
+        if rows:
+            out["methods"][m] = {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
+    return out
+
+
+def messiness_mm(groom: Curves, max_strands: int = 20000, seed: int = 0) -> float:
+    """Paper Eq. 8 messiness (mm) of a groom, on at most ``max_strands`` strands
+    (a seeded subset; compare grooms at the same count, since it depends on
+    the root spacing), resampled to 100 points."""
+    from prior.groom_stats import messiness
+
+    pts = strands_100(groom)
+    if len(pts) > max_strands:
+        rng = np.random.default_rng(seed)
+        pts = pts[np.sort(rng.choice(len(pts), max_strands, replace=False))]
+    return messiness(pts) * 1000.0
+
+
+def strands_100(groom: Curves) -> np.ndarray:
+    """``(N, 100, 3)`` strands of ``groom``, resampled by arc length unless
+    every strand already has 100 points."""
+    counts = np.asarray(groom.counts)
+    if (counts == 100).all():
+        return np.asarray(groom.points).reshape(-1, 100, 3)
+    from prior.strands import resample_polylines
+
+    return resample_polylines(np.asarray(groom.points), counts, 100)[0].reshape(-1, 100, 3)
