@@ -50,7 +50,7 @@ import numpy as np
 
 from prior import GroomfitError
 from recon.camera import MODEL_LAYOUT
-from recon.capture import IMAGE_EXTENSIONS
+from recon.capture.photos import list_images, list_masks, require_masks
 from recon.distortion import SUPPORTED_MODELS
 
 __all__ = ["CalibrationResult", "calibrate", "parse_intrinsics", "MATCHERS", "MIN_IMAGES"]
@@ -124,24 +124,14 @@ def _progress(enabled: bool, message: str) -> None:
         print(f"calibrate: {message}", file=sys.stderr, flush=True)
 
 
-def _list_photos(images_dir: Path) -> list[Path]:
+def _list_photos(images_dir: Path) -> dict[str, Path]:
+    """The photos by stem (:func:`recon.capture.photos.list_images`), at least
+    :data:`MIN_IMAGES` of them."""
     if not images_dir.is_dir():
         raise GroomfitError(f"{images_dir}: images folder not found")
-    photos = [
-        p
-        for p in sorted(images_dir.iterdir())
-        if p.is_file() and not p.name.startswith(".") and p.suffix.lower() in IMAGE_EXTENSIONS
-    ]
+    photos = list_images(images_dir)
     if not photos:
         raise GroomfitError(f"{images_dir}: no .png, .jpg or .jpeg photos")
-    stems: dict[str, str] = {}
-    for p in photos:
-        if p.stem in stems:
-            raise GroomfitError(
-                f"{images_dir}: two photos share the stem {p.stem!r} ({stems[p.stem]}, {p.name}); "
-                "images and masks pair by stem"
-            )
-        stems[p.stem] = p.name
     if len(photos) < MIN_IMAGES:
         raise GroomfitError(
             f"{images_dir}: SfM needs at least {MIN_IMAGES} overlapping photos, found {len(photos)}"
@@ -163,21 +153,14 @@ def _image_size(path: Path) -> tuple[int, int]:
     return int(img.shape[0]), int(img.shape[1])
 
 
-def _check_masks(masks_dir: Path, photos: list[Path]) -> list[Path]:
-    """The mask files to copy: one per photo stem (``<stem>.png`` or ``<name>.png``)."""
+def _check_masks(masks_dir: Path, photos: dict[str, Path]) -> list[Path]:
+    """The mask files to copy, one per photo, paired as a capture pairs them
+    (:func:`recon.capture.photos.list_masks`)."""
     if not masks_dir.is_dir():
         raise GroomfitError(f"{masks_dir}: masks folder not found")
-    found = {}
-    for p in sorted(masks_dir.iterdir()):
-        if p.is_file() and not p.name.startswith(".") and p.suffix.lower() in IMAGE_EXTENSIONS:
-            found[p.stem] = p
-    masks = []
-    for photo in photos:
-        m = found.get(photo.stem) or found.get(photo.name)
-        if m is None:
-            raise GroomfitError(f"{masks_dir}: no mask {photo.stem}.png for photo {photo.name}")
-        masks.append(m)
-    return masks
+    masks = list_masks(masks_dir, photos)
+    require_masks(masks_dir, masks, photos, photos)
+    return [masks[stem] for stem in photos]
 
 
 def _prepare_output(out: Path, images_dir: Path, masks_dir: Path | None) -> tuple[bool, bool]:
@@ -197,24 +180,16 @@ def _prepare_output(out: Path, images_dir: Path, masks_dir: Path | None) -> tupl
                 f"{given}: lies inside {out / name}, which calibrate rewrites; move it elsewhere"
             )
     earlier = (out / "colmap" / "database.db").is_file()
-    for name, in_place in (
-        ("images", images_in_place),
-        ("masks", masks_in_place or masks_dir is None),
-        ("sparse", False),
-    ):
-        if (out / name).exists() and not in_place and not earlier:
+    keep = {"images": images_in_place, "masks": masks_in_place or masks_dir is None}
+    for name in ("images", "masks", "sparse"):
+        if (out / name).exists() and not keep.get(name) and not earlier:
             raise GroomfitError(
                 f"{out}: already has {name}/ (not from groomfit calibrate); choose a new output "
                 "folder or remove it"
             )
     out.mkdir(parents=True, exist_ok=True)
-    for name, keep in (
-        ("images", images_in_place),
-        ("masks", masks_in_place or masks_dir is None),
-        ("sparse", False),
-        ("colmap", False),
-    ):
-        if (out / name).exists() and not keep:
+    for name in ("images", "masks", "sparse", "colmap"):
+        if (out / name).exists() and not keep.get(name):
             shutil.rmtree(out / name)
     return images_in_place, masks_in_place
 
@@ -258,10 +233,7 @@ def _camera_params(model: str, size: tuple[int, int], intrinsics: Sequence[float
 
 
 def _pin_cameras(
-    database: Path,
-    model: str,
-    intrinsics: Sequence[float] | None,
-    focal: float | None,
+    database: Path, model: str, intrinsics: Sequence[float] | None, focal: float | None
 ) -> None:
     """Write the known intrinsics into the database cameras, marked as a prior."""
     import pycolmap
@@ -313,7 +285,7 @@ def _check_options(intrinsics, focal, camera_model, matcher, max_image_size):
 
 
 def _photo_size(images_dir: Path, photos: list[Path], shared: bool, intrinsics) -> tuple[int, int]:
-    """``(height, width)`` of the first photo size; photos of several sizes are
+    """``(height, width)`` of the smallest photo size; photos of several sizes are
     refused when one camera (``shared``) or the intrinsics are shared."""
     sizes = {p.name: _image_size(p) for p in photos}
     distinct = sorted(set(sizes.values()))
@@ -370,14 +342,8 @@ def _match(database: Path, matcher: str, progress: bool) -> None:
     _progress(progress, f"matching features ({matcher})")
     matching = pycolmap.FeatureMatchingOptions()
     matching.use_gpu = False
-    if matcher == "exhaustive":
-        pycolmap.match_exhaustive(
-            str(database), matching_options=matching, device=pycolmap.Device.cpu
-        )
-    else:
-        pycolmap.match_sequential(
-            str(database), matching_options=matching, device=pycolmap.Device.cpu
-        )
+    match = pycolmap.match_exhaustive if matcher == "exhaustive" else pycolmap.match_sequential
+    match(str(database), matching_options=matching, device=pycolmap.Device.cpu)
 
 
 def _map(database: Path, images: Path, models_dir: Path, pinned: bool, fixed: bool, seed: int):
@@ -486,11 +452,12 @@ def calibrate(
     intrinsics, camera_model = _check_options(
         intrinsics, focal, camera_model, matcher, max_image_size
     )
-    photos = _list_photos(images_dir)
+    by_stem = _list_photos(images_dir)
+    photos = list(by_stem.values())
     size = _photo_size(images_dir, photos, single_camera, intrinsics)
     if intrinsics is not None:
         _camera_params(camera_model, size, intrinsics)  # validate early
-    masks = _check_masks(Path(masks_dir), photos) if masks_dir is not None else []
+    masks = _check_masks(Path(masks_dir), by_stem) if masks_dir is not None else []
 
     images_in_place, masks_in_place = _prepare_output(
         out, images_dir, Path(masks_dir) if masks_dir is not None else None

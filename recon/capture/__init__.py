@@ -61,7 +61,14 @@ from recon.camera import Camera, from_pycolmap
 from recon.capture.cameras_npz import npz_entries
 from recon.capture.colmap import colmap_dir, colmap_entries
 from recon.capture.common import CameraEntry, read_json, view_error
-from recon.capture.photos import IMAGE_EXTENSIONS, list_images, list_masks, read_image, read_mask
+from recon.capture.photos import (
+    IMAGE_EXTENSIONS,
+    list_images,
+    list_masks,
+    read_image,
+    read_mask,
+    require_masks,
+)
 from recon.capture.transforms_json import transforms_entries
 from recon.distortion import SUPPORTED_MODELS, pycolmap_undistortion_maps
 
@@ -318,12 +325,7 @@ def load_capture(
             stacklevel=2,
         )
     if masks is not None:
-        missing = [s for s in sorted(entries) if s not in masks]
-        if missing:
-            raise view_error(
-                missing[0],
-                f"no mask masks/{missing[0]}.png for images/{entries[missing[0]].path.name}",
-            )
+        require_masks(root / "masks", masks, images, entries)
 
     head_transform = None
     if (root / "head_transform.json").is_file():

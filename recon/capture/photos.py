@@ -16,10 +16,22 @@ import numpy as np
 
 from recon.capture.common import view_error
 
-__all__ = ["IMAGE_EXTENSIONS", "list_images", "list_masks", "read_image", "read_mask"]
+__all__ = [
+    "IMAGE_EXTENSIONS",
+    "list_images",
+    "list_masks",
+    "require_masks",
+    "read_image",
+    "read_mask",
+]
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg")
 _MASK_EXTENSIONS = (".png", ".jpg", ".jpeg")
+
+
+def _shown(path: Path) -> str:
+    """``folder/name``: how errors show a file (``images/<name>`` in a capture)."""
+    return f"{path.parent.name}/{path.name}"
 
 
 def list_images(images_dir: Path) -> dict[str, Path]:
@@ -30,14 +42,18 @@ def list_images(images_dir: Path) -> dict[str, Path]:
             continue
         if p.stem in found:
             raise view_error(
-                p.stem, f"two photos share the stem: {found[p.stem].name} and {p.name}"
+                p.stem,
+                f"two photos share the stem: {_shown(found[p.stem])} and {_shown(p)} "
+                "(photos and masks pair by stem)",
             )
         found[p.stem] = p
     return found
 
 
 def list_masks(masks_dir: Path, images: dict[str, Path]) -> dict[str, Path]:
-    """Masks by image stem; a mask without a photo is an error."""
+    """Masks of ``masks_dir`` by the stem of their photo in ``images`` (stem ->
+    path, :func:`list_images`); a mask without a photo, or two masks of one
+    photo, are an error."""
     by_name = {p.name: s for s, p in images.items()}
     masks: dict[str, Path] = {}
     for p in sorted(masks_dir.iterdir()):
@@ -45,13 +61,21 @@ def list_masks(masks_dir: Path, images: dict[str, Path]) -> dict[str, Path]:
             continue
         stem = p.stem if p.stem in images else by_name.get(p.stem)
         if stem is None:
-            raise view_error(
-                p.stem, f"mask masks/{p.name} has no photo images/{p.stem}.(png|jpg|jpeg)"
-            )
+            raise view_error(p.stem, f"mask {_shown(p)} has no photo {p.stem}.(png|jpg|jpeg)")
         if stem in masks:
-            raise view_error(stem, f"two masks: masks/{masks[stem].name} and masks/{p.name}")
+            raise view_error(stem, f"two masks: {_shown(masks[stem])} and {_shown(p)}")
         masks[stem] = p
     return masks
+
+
+def require_masks(masks_dir: Path, masks: dict[str, Path], images: dict[str, Path], stems) -> None:
+    """Raise for the first of ``stems`` (sorted) that has no mask in ``masks``
+    (:func:`list_masks` of ``masks_dir``)."""
+    for stem in sorted(stems):
+        if stem not in masks:
+            raise view_error(
+                stem, f"no mask {masks_dir.name}/{stem}.png for {_shown(images[stem])}"
+            )
 
 
 def _decode(path: Path, stem: str, folder: str, flags: int) -> np.ndarray:

@@ -329,7 +329,17 @@ SQUARE = [(64, 64)] * 3
         (
             lambda d: _write(d / "i", SQUARE) and _write(d / "m", SQUARE[:2]) and d / "i",
             ["--masks", "{tmp}/m"],
-            "no mask p2.png for photo p2.png",
+            "'p2': no mask m/p2.png for i/p2.png",
+        ),
+        (
+            lambda d: _write(d / "i", SQUARE) and _write(d / "m", [*SQUARE, (64, 64)]) and d / "i",
+            ["--masks", "{tmp}/m"],
+            "'p3': mask m/p3.png has no photo",
+        ),
+        (
+            lambda d: _write(d / "i", SQUARE, garbage="p0.jpg"),
+            [],
+            "'p0': two photos share the stem: i/p0.jpg and i/p0.png",
         ),
         (
             lambda d: _write(d / "i", SQUARE) and _write(d / "out" / "images", SQUARE) and d / "i",
