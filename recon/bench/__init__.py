@@ -38,7 +38,9 @@ from recon.bench.figures import prior_figure, prior_predictions
 from recon.bench.methods import (
     DEFAULT_METHODS,
     METHODS,
+    capture_alignment,
     method_names,
+    place_in_capture,
     prior_method,
     resolve_method,
 )
@@ -63,10 +65,12 @@ __all__ = [
     "METHODS",
     "DEFAULT_METHODS",
     "build_scene",
+    "capture_alignment",
     "mesh_scale",
     "messiness_mm",
     "method_names",
     "peak_rss_mb",
+    "place_in_capture",
     "prior_figure",
     "prior_method",
     "prior_predictions",

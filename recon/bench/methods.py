@@ -25,6 +25,8 @@ from prior.strands import Curves
 __all__ = [
     "METHODS",
     "DEFAULT_METHODS",
+    "capture_alignment",
+    "place_in_capture",
     "method_mean",
     "method_retrieval",
     "method_points",
@@ -37,8 +39,10 @@ __all__ = [
 ]
 
 
-def _aligned_capture(capture_dir: Path):
-    """The capture and the template -> capture transform (the file's, or solved)."""
+def capture_alignment(capture_dir: Path):
+    """The capture and its template -> capture :class:`recon.align.HeadAlignment`:
+    the capture's ``head_transform.json`` (per-axis scale included) when it has
+    one, else solved by :func:`recon.align.align_head` as the reconstruction does."""
     from recon.align import align_head
     from recon.capture import load_capture
 
@@ -50,12 +54,14 @@ def _aligned_capture(capture_dir: Path):
         masks=[v.mask for v in capture.views] if capture.points is None else None,
         cameras=capture.cameras,
     )
-    return capture, alignment.matrix
+    return capture, alignment
 
 
-def _to_capture(strands: np.ndarray, matrix: np.ndarray) -> Curves:
+def place_in_capture(strands: np.ndarray, alignment) -> Curves:
+    """Template-frame ``strands (N, L, 3)`` (m) moved into the capture frame by
+    ``alignment`` (a :class:`recon.align.HeadAlignment`)."""
     n, length, _ = strands.shape
-    pts = strands.reshape(-1, 3).astype(np.float64) @ matrix[:3, :3].T + matrix[:3, 3]
+    pts = alignment.to_capture(strands.reshape(-1, 3))
     return Curves(pts, np.full(n, length))
 
 
@@ -68,12 +74,12 @@ def method_mean(capture_dir: Path, work: Path) -> Curves:
     from prior.densify import upsample
     from prior.model import GroomPrior
 
-    _, matrix = _aligned_capture(capture_dir)
+    _, alignment = capture_alignment(capture_dir)
     prior = GroomPrior.load()
     with torch.no_grad():
         guides = prior.decode(prior.hairstyle_vae.code_mean[None])
     dense = upsample(guides.strands[0], guides.present[0], method="bilinear")
-    return _to_capture(dense.points.numpy(), matrix)
+    return place_in_capture(dense.points.numpy(), alignment)
 
 
 def _silhouette_score(points: np.ndarray, views, radius_px: float = 4.0) -> float:
@@ -109,13 +115,13 @@ def method_retrieval(capture_dir: Path, work: Path, seeds_per_category: int = 2)
     with the hair masks in every view, then regenerated at full density."""
     from prior.synth import RECIPES, generate
 
-    capture, matrix = _aligned_capture(capture_dir)
+    capture, alignment = capture_alignment(capture_dir)
     views = capture.views
     best, best_score = None, -1.0
     for category in RECIPES:
         for seed in range(seeds_per_category):
             guides = generate(category, seed, roots="guide").strands.points.numpy()
-            moved = _to_capture(guides, matrix).points.reshape(guides.shape)
+            moved = place_in_capture(guides, alignment).points.reshape(guides.shape)
             score = _silhouette_score(moved[:, ::4], views)
             if score > best_score:
                 best, best_score = (category, seed), score
@@ -123,7 +129,7 @@ def method_retrieval(capture_dir: Path, work: Path, seeds_per_category: int = 2)
     (Path(work) / "retrieved.json").write_text(
         json.dumps({"category": best[0], "seed": best[1], "silhouette_f1": best_score}) + "\n"
     )
-    return _to_capture(dense, matrix)
+    return place_in_capture(dense, alignment)
 
 
 def _method_fit(

@@ -14,7 +14,8 @@ Folder layout::
       transforms.json                nerfstudio / instant-ngp cameras
                                      -- or --
       cameras.npz                    Neural Haircut / IDR: world_mat_i [, scale_mat_i]
-      head_transform.json            optional: {"matrix": [[4 x 4]]}, template head -> capture
+      head_transform.json            optional: {"matrix": [[4 x 4]], "per_axis_scale": [3]},
+                                     template head -> capture
       gt/ ...                        optional ground truth of synthetic captures (ignored)
 
 Images and masks pair by file stem. When several camera sources exist, the first
@@ -39,9 +40,12 @@ be projected with :func:`recon.distortion.project`. ``max_size`` then shrinks
 views whose longer side is larger (area filter; masks resampled and
 thresholded at one half).
 
-``head_transform.json`` holds ``{"matrix": [[...], [...], [...], [0, 0, 0, 1]]}``:
-the 4x4 similarity ``X_capture = M @ [X_head, 1]`` from the template head frame
-to the capture's world (uniform scale allowed), e.g. a manual alignment.
+``head_transform.json`` holds ``{"matrix": [[...], [...], [...], [0, 0, 0, 1]]}``
+and optionally ``"per_axis_scale": [sx, sy, sz]``: the template head frame ->
+capture world map ``X_capture = M @ [D * X_head, 1]`` (``M`` a similarity,
+uniform scale allowed; ``D`` a head-frame scale, default ones), e.g. a manual
+alignment. It is read by :func:`recon.align.load_head_alignment`, the reader
+the reconstruction uses.
 
 Every problem with the input is a one-line :class:`prior.GroomfitError` that
 names the view (``view '<stem>': ...``) or the file.
@@ -52,6 +56,7 @@ from __future__ import annotations
 import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -60,7 +65,7 @@ from prior import GroomfitError
 from recon.camera import Camera, from_pycolmap
 from recon.capture.cameras_npz import npz_entries
 from recon.capture.colmap import colmap_dir, colmap_entries
-from recon.capture.common import CameraEntry, read_json, view_error
+from recon.capture.common import CameraEntry, view_error
 from recon.capture.photos import (
     IMAGE_EXTENSIONS,
     list_images,
@@ -71,6 +76,9 @@ from recon.capture.photos import (
 )
 from recon.capture.transforms_json import transforms_entries
 from recon.distortion import SUPPORTED_MODELS, pycolmap_undistortion_maps
+
+if TYPE_CHECKING:
+    from recon.align import HeadAlignment
 
 __all__ = ["View", "Capture", "load_capture", "IMAGE_EXTENSIONS"]
 
@@ -104,8 +112,9 @@ class Capture:
         points: ``(P, 3)`` float64 sparse SfM points in the capture world, or None
             when the camera source has none.
         root: the capture folder.
-        head_transform: ``(4, 4)`` template-head -> capture similarity from
-            ``head_transform.json``, or None.
+        head_transform: the template-head -> capture
+            :class:`recon.align.HeadAlignment` of ``head_transform.json``
+            (per-axis scale included), or None.
         source: where the cameras came from: ``"colmap"``, ``"transforms"`` or
             ``"npz"``.
         auto_masks: True when the masks are the approximate automatic ones.
@@ -116,7 +125,7 @@ class Capture:
     views: list[View]
     points: np.ndarray | None
     root: Path
-    head_transform: np.ndarray | None = None
+    head_transform: HeadAlignment | None = None
     source: str = "colmap"
     auto_masks: bool = False
     normalization: np.ndarray | None = None
@@ -186,28 +195,6 @@ def _finish_camera(stem: str, path: Path, built, undistort: bool, cache: dict):
     except GroomfitError as e:
         raise view_error(stem, f"{e} (load with undistort=True)") from None
     return replace(camera, R=R, t=t), None
-
-
-def _read_head_transform(path: Path) -> np.ndarray:
-    data = read_json(path)
-    try:
-        m = np.asarray(data["matrix"], dtype=np.float64)
-    except KeyError:
-        raise GroomfitError(f'{path}: expected {{"matrix": [[4 x 4]]}}') from None
-    except (TypeError, ValueError):
-        raise GroomfitError(f"{path}: matrix is not a 4x4 array of numbers") from None
-    if m.shape != (4, 4) or not np.isfinite(m).all():
-        raise GroomfitError(f"{path}: matrix must be a finite 4x4 array, got shape {m.shape}")
-    if not np.allclose(m[3], [0, 0, 0, 1], atol=1e-9):
-        raise GroomfitError(f"{path}: the last row of matrix must be [0, 0, 0, 1]")
-    a = m[:3, :3]
-    det = np.linalg.det(a)
-    s2 = np.cbrt(det) ** 2 if det > 0 else 0.0
-    if det <= 0 or not np.allclose(a.T @ a, s2 * np.eye(3), atol=1e-4 * max(s2, 1e-12)):
-        raise GroomfitError(
-            f"{path}: matrix is not a similarity (rotation times a positive uniform scale)"
-        )
-    return m
 
 
 def _photos_and_masks(
@@ -329,7 +316,9 @@ def load_capture(
 
     head_transform = None
     if (root / "head_transform.json").is_file():
-        head_transform = _read_head_transform(root / "head_transform.json")
+        from recon.align import load_head_alignment  # imports the solver: only when needed
+
+        head_transform = load_head_alignment(root / "head_transform.json")
 
     maps_cache: dict = {}
     views = []

@@ -7,7 +7,16 @@ import numpy as np
 from apps.cli import main
 from prior.strands import Curves
 from prior.synth import generate
-from recon.bench import BenchScene, register_real_groom, results_markdown, run_bench
+from recon.align import load_head_alignment
+from recon.bench import (
+    BenchScene,
+    build_scene,
+    capture_alignment,
+    place_in_capture,
+    register_real_groom,
+    results_markdown,
+    run_bench,
+)
 from recon.metrics import metric_keys
 from recon.render import RenderConfig, random_similarity
 
@@ -61,7 +70,7 @@ def test_bench_cli_lists_and_rejects_unknown_names(tmp_path, capsys):
 
 def test_priors_are_methods_and_get_a_table_and_figure(tmp_path):
     from prior.formats import read_curves
-    from recon.bench import build_scene, method_names, prior_figure, prior_method, priors_markdown
+    from recon.bench import method_names, prior_figure, prior_method, priors_markdown
 
     assert prior_method("groomgen") == "full" and prior_method("none") == "points"
     assert "prior:freq-pca" in method_names() and "prior:groomgen" not in method_names()
@@ -94,3 +103,21 @@ def test_json_output_has_the_documented_shape(tmp_path, capsys):
     assert set(back) == {"methods", "scenes"}
     assert set(back["methods"]["mean"]) == set(metric_keys()) | {
         "seconds", "peak_rss_mb", "messiness_rel_mm"}  # fmt: skip
+
+
+def test_a_per_axis_scale_override_places_grooms_as_the_fit_does(tmp_path):
+    """The benchmark's methods read ``head_transform.json`` with the fit's reader
+    (:func:`recon.align.load_head_alignment`), per-axis scale included."""
+    scene = BenchScene("tiny", "crew", 2_000_001, roots=60)
+    capture = build_scene(scene, tmp_path, RenderConfig(views=2, size=48, supersample=1))
+    data = json.loads((capture / "gt" / "head_transform.json").read_text())
+    data["per_axis_scale"] = [1.1, 0.9, 1.05]
+    (capture / "head_transform.json").write_text(json.dumps(data))
+    _, alignment = capture_alignment(capture)
+    strands = generate("bob", 1, roots=50).strands.points.numpy()
+    placed = place_in_capture(strands, alignment).points
+    fit = load_head_alignment(capture / "head_transform.json").to_capture(strands.reshape(-1, 3))
+    np.testing.assert_array_equal(placed, fit.astype(placed.dtype))
+    m = np.asarray(data["matrix"])
+    without = strands.reshape(-1, 3) @ m[:3, :3].T + m[:3, 3]
+    assert np.abs(placed - without).max() > 1e-3  # the per-axis scale moved them

@@ -283,12 +283,37 @@ def test_head_transform_and_unposed_photos(tmp_path, rec):
     cv2.imwrite(str(root / "images" / "extra.png"), np.zeros((H, W, 3), np.uint8))
     with pytest.warns(UserWarning, match="1 photo.*no camera.*extra"):
         cap = load_capture(root)
-    np.testing.assert_allclose(cap.head_transform, sim)
+    np.testing.assert_allclose(cap.head_transform.matrix, sim)
+    np.testing.assert_array_equal(cap.head_transform.per_axis_scale, np.ones(3))
     assert "extra" not in [v.stem for v in cap.views] and len(cap) == 4
     (root / "head_transform.json").write_text(json.dumps({"matrix": (sim * [1, 2, 1, 1]).tolist()}))
     _expect(root, "head_transform.json: matrix is not a similarity")
     (root / "head_transform.json").write_text(json.dumps({"m": 1}))
-    _expect(root, 'head_transform.json: expected {"matrix"')
+    _expect(root, "head_transform.json: expected an object with a 'matrix' key")
+    (root / "head_transform.json").write_text(
+        json.dumps({"matrix": sim.tolist(), "per_axis_scale": [1, -1, 1]})
+    )
+    _expect(root, "head_transform.json: per_axis_scale must be 3 positive numbers")
+
+
+def test_head_transform_per_axis_scale_is_the_fits(tmp_path, rec):
+    """The capture reads ``head_transform.json`` as the reconstruction does
+    (:func:`recon.align.load_head_alignment`), per-axis scale included."""
+    from recon.align import load_head_alignment
+
+    root = _capture(tmp_path, rec)
+    sim = np.eye(4)
+    sim[:3, :3] = 0.9 * np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1]])
+    sim[:3, 3] = [0.1, 0.2, 0.3]
+    path = root / "head_transform.json"
+    path.write_text(json.dumps({"matrix": sim.tolist(), "per_axis_scale": [1.1, 0.9, 1.05]}))
+    ours = load_capture(root).head_transform
+    fits = load_head_alignment(path)
+    np.testing.assert_array_equal(ours.affine, fits.affine)
+    x = np.array([[0.05, 0.1, -0.02]])
+    np.testing.assert_allclose(
+        ours.to_capture(x), (x * [1.1, 0.9, 1.05]) @ sim[:3, :3].T + sim[:3, 3]
+    )
 
 
 def test_unregistered_colmap_images_are_skipped(tmp_path):
