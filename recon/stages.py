@@ -115,8 +115,8 @@ def alignment(capture, out: Path, seed: int, *, reuse: bool = False):
     saved = Path(out) / "head_transform.json"
     if reuse and saved.is_file():
         return load_head_alignment(saved)
-    if (capture.root / "head_transform.json").is_file():
-        result = load_head_alignment(capture.root / "head_transform.json")
+    if capture.head_transform is not None:  # the capture's override, read by load_capture
+        result = capture.head_transform
     else:
         result = align_head(
             points=capture.points,
