@@ -100,6 +100,7 @@ import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
+from kornia.filters import filter2d_separable, get_gaussian_kernel1d
 
 from prior import GroomfitError
 from prior.formats.common import FormatError, atomic_output
@@ -477,6 +478,7 @@ def _to_masks(masks, shape: tuple[int, int, int], device) -> torch.Tensor:
 # ----------------------------------------------------------------------------- driver
 
 _TILE_PIXELS_CPU = 1 << 14
+_BLUR_PIXELS = 1 << 18  # per smoothing conv (all views): ~40 MB of conv2d buffer on the CPU
 
 
 def _orient_pass(src: torch.Tensor, config: OrientationConfig, bank, tile_pixels: int):
@@ -521,27 +523,25 @@ def _quantile99(x: torch.Tensor) -> torch.Tensor:
     return torch.quantile(flat[:, ::step], 0.99, dim=1).clamp(min=1e-12)
 
 
-def _gaussian_taps(sigma: float) -> np.ndarray:
-    """Normalised 1D Gaussian of ``2 ceil(3 sigma) + 1`` taps (cv2.getGaussianKernel's)."""
-    return cv2.getGaussianKernel(2 * math.ceil(3 * sigma) + 1, sigma, cv2.CV_64F)[:, 0]
+def _blur_size(sigma: float) -> int:
+    """Taps of the smoothing Gaussian: ``2 ceil(3 sigma) + 1``."""
+    return 2 * math.ceil(3 * sigma) + 1
 
 
 def _smooth(theta: torch.Tensor, weight: torch.Tensor, sigma: float):
     """Weighted doubled-angle Gaussian smoothing of ``(b, H, W)`` -> (theta, coherence)."""
-    taps = [float(t) for t in _gaussian_taps(sigma)]
-    p = len(taps) // 2
+    # float64 taps rounded once: cv2.getGaussianKernel's (the reference's) float32 taps
+    taps = get_gaussian_kernel1d(_blur_size(sigma), sigma, dtype=torch.float64).to(theta)
+    p = taps.shape[-1] // 2
     x = torch.stack([weight * torch.cos(2 * theta), weight * torch.sin(2 * theta), weight], 1)
-    h, w = x.shape[-2:]
-    # separable blur as in-place shifted sums: conv2d would build a taps-times-input buffer
-    xp = F.pad(x, (p, p, 0, 0), mode="reflect")
-    x = xp[..., :w] * taps[0]
-    for i, t in enumerate(taps[1:], 1):
-        x.add_(xp[..., i : i + w], alpha=t)
-    xp = F.pad(x, (0, 0, p, p), mode="reflect")
-    x = xp[..., :h, :] * taps[0]
-    for i, t in enumerate(taps[1:], 1):
-        x.add_(xp[..., i : i + h, :], alpha=t)
-    del xp
+    b, _, h, w = x.shape
+    padded = F.pad(x, (p, p, p, p), mode="reflect")
+    # bands of rows: conv2d of whole views would build a taps-times-input buffer
+    rows = max(1, min(h, _BLUR_PIXELS // (b * w)))
+    for r in range(0, h, rows):
+        band = padded[:, :, r : r + rows + 2 * p]
+        x[:, :, r : r + rows] = filter2d_separable(band, taps, taps, padding="valid")
+    del padded
     vc, vs, ws = x.unbind(1)
     coherence = (torch.hypot(vc, vs) / ws.clamp(min=1e-12)).clamp(max=1.0)
     return _wrap(0.5 * torch.atan2(vs, vc)), torch.where(ws > 0, coherence, 0.0)
@@ -683,7 +683,8 @@ def reference_orientation(gray: np.ndarray, mask=None, config: OrientationConfig
         src = spread / max(np.quantile(spread, 0.99), 1e-12)
     mask = np.ones(gray.shape, bool) if mask is None else np.asarray(mask, dtype=bool)
     if config.smoothing:
-        taps = _gaussian_taps(config.smoothing)
+        k = _blur_size(config.smoothing)
+        taps = cv2.getGaussianKernel(k, config.smoothing, cv2.CV_64F)[:, 0]
         w = weight * mask
         blur = [
             cv2.sepFilter2D(v, cv2.CV_64F, taps, taps, borderType=cv2.BORDER_REFLECT_101)

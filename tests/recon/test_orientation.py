@@ -268,6 +268,20 @@ def test_batching_tiling_and_input_types_do_not_change_the_result():
         assert np.mean(angular_error_deg(other, t0)[masks] < 1e-3) > 0.99
 
 
+def test_smoothing_in_bands_of_rows_matches_the_reference():
+    # a view this size is smoothed in several bands of rows (the reference in one piece)
+    rng = np.random.default_rng(8)
+    y, x = np.mgrid[0:1100, 0:480].astype(np.float64)
+    theta = 0.4 + 0.8 * np.sin(x / 60.0) * np.cos(y / 90.0)
+    img = 0.5 + 0.3 * np.cos(2 * np.pi * (-x * np.sin(theta) + y * np.cos(theta)) / 4.5)
+    img = (img + rng.normal(0, 0.02, img.shape)).astype(np.float32)
+    ours, conf = orientation_maps(img[None])
+    ref, ref_conf = reference_orientation(img)
+    inner = (slice(16, -16), slice(16, -16))  # the reflected borders tie theta and pi - theta
+    assert np.mean(angular_error_deg(ours[0][inner], ref[inner]) < 0.01) > 0.998
+    np.testing.assert_allclose(conf[0][inner], ref_conf[inner], atol=0.01)
+
+
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
 def test_cuda_matches_cpu():
     img = torch.from_numpy(_test_image(6))[None]
