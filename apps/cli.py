@@ -31,7 +31,6 @@ from apps import (
     cmd_synth,
     cmd_train,
 )
-from apps.output import print_json  # noqa: F401  TEMPORARY, for cmd_demo/cmd_reconstruct
 from prior import GroomfitError
 
 COMMANDS = (

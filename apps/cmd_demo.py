@@ -74,8 +74,8 @@ def _score(capture: Path, groom: Path, frame: str) -> dict:
 
 
 def run(args) -> int:
-    from apps.cli import print_json
     from apps.cmd_reconstruct import config_from_args, print_summary, summary
+    from apps.output import print_json
     from recon.fit import reconstruct
 
     if not (args.capture / "images").is_dir():

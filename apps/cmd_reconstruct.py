@@ -83,7 +83,7 @@ def print_summary(s: dict) -> None:
 
 
 def run(args) -> int:
-    from apps.cli import print_json
+    from apps.output import print_json
     from recon.fit import reconstruct
 
     if not args.capture.is_dir():

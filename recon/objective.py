@@ -12,7 +12,8 @@ from __future__ import annotations
 import torch
 
 from prior import GroomfitError
-from prior.densify import ROOT_OFFSET, minimal_rotations, neighbours
+from prior.densify import ROOT_OFFSET, minimal_rotations
+from prior.guide_grid import neighbours
 from recon.config import ObjectiveConfig
 from recon.losses import (
     coverage_loss,

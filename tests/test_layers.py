@@ -12,8 +12,6 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 LAYERS = ("apps", "recon", "prior")  # each may import only the ones after it
-# commands owned elsewhere that still import print_json from apps.cli
-PENDING_CLI = {"apps.cmd_demo", "apps.cmd_reconstruct"}
 
 
 def _modules() -> dict[str, Path]:
@@ -69,7 +67,7 @@ def test_runtime_prior_never_imports_training_code():
 
 def test_commands_do_not_import_the_cli():
     bad = [m for m, deps in GRAPH.items() if m.startswith("apps.cmd_") and "apps.cli" in deps]
-    assert set(bad) <= PENDING_CLI, bad
+    assert not bad, bad
 
 
 def test_no_import_cycles_between_modules():
@@ -90,5 +88,4 @@ def test_no_import_cycles_between_modules():
     for m in sorted(graph):
         if m not in state:
             visit(m, [m])
-    cycles = [c for c in cycles if not set(c) <= PENDING_CLI | {"apps.cli"}]
     assert not cycles, cycles
