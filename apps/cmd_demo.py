@@ -77,6 +77,7 @@ def run(args) -> int:
     from apps.cmd_reconstruct import config_from_args, print_summary, summary
     from apps.output import print_json
     from recon.fit import reconstruct
+    from recon.run_folder import RunFolder
 
     if not (args.capture / "images").is_dir():
         raise GroomfitError(
@@ -94,6 +95,7 @@ def run(args) -> int:
     )  # fmt: skip
     s = summary(result, time.perf_counter() - start)
     s.update(_score(args.capture, result.paths["groom_data"], cfg.run.export_frame))
+    RunFolder(args.output).claim("demo.json")
     (args.output / "demo.json").write_text(json.dumps(s, indent=1) + "\n")
     if args.json:
         print_json(s)

@@ -1,7 +1,9 @@
 """The reconstruction: a capture folder in, a dense groom and its report out.
 
 Stages (SPEC §3.9), each checkpointed in ``OUT/checkpoints/`` so that
-:func:`reconstruct` with ``resume=True`` continues after a crash or a kill:
+:func:`reconstruct` with ``resume=True`` continues after a crash or a kill
+(``OUT`` lists what the run wrote, and a fresh start removes only that:
+:mod:`recon.run_folder`):
 
 0. ``load``      -- read the capture, resize to ``run.max_image_size``, compute
    orientation maps (saved in ``OUT/orient/``).
@@ -42,7 +44,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -55,16 +56,11 @@ from prior import GroomfitError
 from recon import stages
 from recon.config import FitConfig, preset_config
 from recon.optimise import CHECKPOINT_VERSION, Checkpoints, RunState
+from recon.run_folder import RunFolder
 
-__all__ = ["OUTPUTS", "STAGES", "FitResult", "reconstruct"]
+__all__ = ["STAGES", "FitResult", "reconstruct"]
 
 STAGES = ("load", "align", "hairstyle", "strands", "densify", "dense_fit", "export")
-
-OUTPUTS = (
-    "checkpoints", "orient", "report", "head_transform.json", "groom.data", "groom.usd",
-    "groom.abc", "guides.usd", "codes.safetensors", "metrics.json", "report.html", "demo.json",
-)  # fmt: skip
-"""What a run writes in its output folder (a fresh start removes these, nothing else)."""
 
 
 @dataclass
@@ -129,11 +125,12 @@ def _open_run(capture_dir, out: Path, cfg: FitConfig, resume, overwrite, progres
         raise GroomfitError(f"{out}: exists and is not a folder")
     if out.resolve() == Path(capture_dir).resolve():
         raise GroomfitError("the output folder must not be the capture folder")
-    ckpt = Checkpoints(out)
+    ckpt, folder = Checkpoints(out), RunFolder(out)
     if ckpt.exists() and not (resume or overwrite):
         raise GroomfitError(
             f"{out} holds a reconstruction; pass --resume to continue it or --overwrite to start again"
         )
+    folder.check_writable(overwrite)
     capture = load_capture(capture_dir, auto_masks=cfg.run.auto_masks)
     prior = load_prior(cfg.run.prior, device=str(torch.device(cfg.run.device)))
     if cfg.run.mode == "hairstyle" and prior.hairstyle_size == 0:
@@ -147,36 +144,30 @@ def _open_run(capture_dir, out: Path, cfg: FitConfig, resume, overwrite, progres
                 "rerun with the same ones, or --overwrite"
             )
     else:
-        _remove_outputs(out)
+        folder.clear()
         state = {"version": CHECKPOINT_VERSION, "capture": where, "config": cfg.to_dict(),
                  "done": [], "history": {}, "seconds": {}, "stage": None, "step": 0}  # fmt: skip
-    out.mkdir(parents=True, exist_ok=True)
+    folder.claim("checkpoints")
     run = RunState(out, state, progress, on_step)
     run.save()
-    return capture, prior, run
-
-
-def _remove_outputs(out: Path) -> None:
-    for name in OUTPUTS:
-        p = out / name
-        if p.is_dir():
-            shutil.rmtree(p)
-        elif p.exists():
-            p.unlink()
+    return capture, prior, folder, run
 
 
 def _reconstruct(capture_dir, out_dir, cfg: FitConfig, resume, overwrite, progress, on_step):
     out = Path(out_dir)
     t0 = time.perf_counter()
-    capture, prior, run = _open_run(capture_dir, out, cfg, resume, overwrite, progress, on_step)
+    capture, prior, folder, run = _open_run(capture_dir, out, cfg, resume, overwrite, progress,
+                                            on_step)  # fmt: skip
     torch.manual_seed(cfg.run.seed)
     device = torch.device(cfg.run.device)
 
     views = stages.load_views(capture, cfg.run.max_image_size)  # (0)
+    folder.claim("orient")
     orients = stages.orientations(views, out / "orient", progress=progress, reuse=run.done("load"))
     if not run.done("load"):
         run.finish("load", t0)
     t0 = time.perf_counter()  # (1)
+    folder.claim("head_transform.json")
     align = stages.alignment(capture, out, cfg.run.seed, reuse=run.done("align"))
     if not run.done("align"):
         run.finish("align", t0, alignment={"method": align.method, "cost": float(align.cost)})
@@ -200,9 +191,13 @@ def _reconstruct(capture_dir, out_dir, cfg: FitConfig, resume, overwrite, progre
         run.finish("strands", t0, pruned_guides=pruned, final_terms=final_terms,
                    final_loss=round(float(final_total), 5))  # fmt: skip
 
+    folder.claim("groom.data")
     dense = _densify_and_fit(prior, guides, present, objective, align, cfg, run, out)  # (4, 5)
 
     t0 = time.perf_counter()  # (6)
+    folder.claim("groom.usd", "groom.abc", "guides.usd", "codes.safetensors", "metrics.json")
+    if cfg.run.report:
+        folder.claim("report.html", "report")
     frame = cfg.run.export_frame
     guides_out = stages.to_output(guides[present].cpu().numpy(), align, frame)
     paths = {"groom_data": out / "groom.data"}

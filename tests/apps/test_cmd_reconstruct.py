@@ -75,3 +75,29 @@ def test_cli_reconstruct_without_masks_needs_auto_masks(capture, tmp_path, capsy
     state = json.loads((tmp_path / "b" / "checkpoints" / "state.json").read_text())
     assert state["config"]["run"]["auto_masks"]
     assert state["config"]["densify"]["upsample"] == "nearest"
+
+
+def test_cli_reconstruct_never_removes_what_it_did_not_write(capture, tmp_path, capsys):
+    from recon.run_folder import OUTPUTS, RunFolder
+
+    p = tmp_path / "P"  # someone's project: its checkpoints are not ours
+    (p / "checkpoints").mkdir(parents=True)
+    (p / "checkpoints" / "model.pt").write_text("precious")
+    assert cli("reconstruct", capture, "-o", p, *FAST) == 2
+    assert "not empty and holds no groomfit run" in capsys.readouterr().err
+    assert cli("reconstruct", capture, "-o", p, "--overwrite", *FAST) == 2
+    assert "checkpoints exists and is not a groomfit run" in capsys.readouterr().err
+    assert (p / "checkpoints" / "model.pt").read_text() == "precious"
+    q = tmp_path / "Q"  # a folder with a file of the user's: written into only when asked
+    q.mkdir()
+    (q / "notes.txt").write_text("mine")
+    with_report = [f for f in FAST if f != "--no-report"]
+    assert cli("reconstruct", capture, "-o", q, "--overwrite", "--quiet", *with_report) == 0
+    assert (q / "report.html").is_file()
+    assert cli("reconstruct", capture, "-o", q, "--overwrite", "--quiet", *FAST) == 0
+    capsys.readouterr()
+    assert not (q / "report.html").exists() and not (q / "report").exists()  # the old run's
+    assert (q / "notes.txt").read_text() == "mine"
+    written = {n for n in OUTPUTS if (q / n).exists()}
+    listed = set(RunFolder(q).listed())
+    assert written <= listed and not listed & {"report.html", "report", "demo.json"}
