@@ -32,7 +32,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 from dataclasses import asdict, dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -359,13 +358,13 @@ def cache_dir() -> Path:
 
 
 def _atomic_savez(path: Path, data: dict[str, np.ndarray]) -> None:
+    from prior.formats.common import FormatError, atomic_output
+
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz")
-        with os.fdopen(fd, "wb") as f:
+        with atomic_output(path) as tmp, open(tmp, "wb") as f:
             np.savez_compressed(f, **data)
-        os.replace(tmp, path)
-    except OSError:
+    except (OSError, FormatError):
         pass  # a read-only cache only costs a rebuild next time
 
 

@@ -43,7 +43,6 @@ prior-free baseline is the prior ``"none"``.
 from __future__ import annotations
 
 import json
-import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -53,6 +52,7 @@ import numpy as np
 import torch
 
 from prior import GroomfitError
+from prior.formats.common import write_bytes_atomic
 from recon import stages
 from recon.config import FitConfig, preset_config
 from recon.optimise import CHECKPOINT_VERSION, Checkpoints, RunState
@@ -215,9 +215,7 @@ def _reconstruct(capture_dir, out_dir, cfg: FitConfig, resume, overwrite, progre
         for k, v in run.state["seconds"].items()
     }
     paths["metrics"] = out / "metrics.json"
-    tmp = paths["metrics"].with_suffix(".tmp")
-    tmp.write_text(json.dumps(metrics, indent=1) + "\n")
-    os.replace(tmp, paths["metrics"])
+    write_bytes_atomic(paths["metrics"], [(json.dumps(metrics, indent=1) + "\n").encode()])
     return FitResult(out, paths, metrics, len(dense))
 
 

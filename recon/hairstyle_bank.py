@@ -7,10 +7,11 @@ of the hairstyle search; they are encoded once per prior and cached.
 from __future__ import annotations
 
 import hashlib
-import os
 
 import numpy as np
 import torch
+
+from prior.formats.common import atomic_output
 
 __all__ = ["hairstyle_bank"]
 
@@ -47,7 +48,6 @@ def hairstyle_bank(prior, seeds_per_category: int = 2, progress: bool = False) -
             codes.append(prior.encode_guides(strands[None].to(dev), present[None].to(dev)).cpu())
     bank = torch.cat(codes).float()
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(f".tmp{os.getpid()}.npy")
-    np.save(tmp, bank.numpy())
-    os.replace(tmp, path)
+    with atomic_output(path) as tmp, open(tmp, "wb") as f:
+        np.save(f, bank.numpy())
     return bank

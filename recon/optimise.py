@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import sys
 import time
 from collections.abc import Callable
@@ -20,6 +19,7 @@ from pathlib import Path
 import torch
 
 from prior import GroomfitError
+from prior.formats.common import atomic_output, write_bytes_atomic
 
 __all__ = ["CHECKPOINT_VERSION", "Checkpoints", "RunState", "optimise"]
 
@@ -50,18 +50,14 @@ class Checkpoints:
 
     def save_state(self, state: dict) -> None:
         self.dir.mkdir(parents=True, exist_ok=True)
-        tmp = self.state_path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(state, indent=1) + "\n")
-        os.replace(tmp, self.state_path)
+        write_bytes_atomic(self.state_path, [(json.dumps(state, indent=1) + "\n").encode()])
 
     def save_tensors(self, name: str, tensors: dict[str, torch.Tensor]) -> None:
         from safetensors.torch import save_file
 
         self.dir.mkdir(parents=True, exist_ok=True)
-        path = self.dir / f"{name}.safetensors"
-        tmp = path.with_suffix(".tmp")
-        save_file({k: v.detach().cpu().contiguous() for k, v in tensors.items()}, str(tmp))
-        os.replace(tmp, path)
+        with atomic_output(self.dir / f"{name}.safetensors") as tmp:
+            save_file({k: v.detach().cpu().contiguous() for k, v in tensors.items()}, str(tmp))
 
     def load_tensors(self, name: str) -> dict[str, torch.Tensor] | None:
         from safetensors.torch import load_file

@@ -12,11 +12,11 @@ since the run would write into it and later remove it.
 from __future__ import annotations
 
 import json
-import os
 import shutil
 from pathlib import Path
 
 from prior import GroomfitError
+from prior.formats.common import write_bytes_atomic
 
 __all__ = ["MANIFEST", "OUTPUTS", "RunFolder"]
 
@@ -95,6 +95,6 @@ class RunFolder:
 
     def _write(self, names: list[str]) -> None:
         self.path.mkdir(parents=True, exist_ok=True)
-        tmp = self.manifest.with_name(f".{MANIFEST}.tmp{os.getpid()}")
-        tmp.write_text(json.dumps({"outputs": names}, indent=1) + "\n")
-        os.replace(tmp, self.manifest)
+        write_bytes_atomic(
+            self.manifest, [(json.dumps({"outputs": names}, indent=1) + "\n").encode()]
+        )

@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import contextlib
 import os
-import tempfile
+import re
+import secrets
+import socket
+import stat
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -61,20 +65,82 @@ def atomic_output(path: str | os.PathLike) -> Iterator[Path]:
 
     The temporary file keeps the suffix of ``path`` (libraries such as USD
     choose the encoding from it). On error it is removed and ``path`` is left
-    as it was.
+    as it was. The written file keeps the mode and group of the ``path`` it
+    replaces, or gets the umask's mode when ``path`` is new (``mkstemp``'s
+    0600 would hide it from the rest of a capture team). A temporary left by a
+    killed writer on this machine (its process gone) is removed by the next
+    write of the same ``path``.
     """
     path = Path(path)
     if path.parent and not path.parent.exists():
         raise FormatError(path, f"folder {path.parent} does not exist")
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
-    os.close(fd)
-    tmp_path = Path(tmp)
+    if path.is_dir():
+        raise FormatError(path, "is a folder, not a file")
+    _remove_stale_temporaries(path)
+    tmp_path = path.with_name(
+        f"{_temp_prefix(path)}{os.getpid()}-{secrets.token_hex(4)}{path.suffix}"
+    )
+    try:
+        os.close(os.open(tmp_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+    except OSError as e:
+        raise FormatError(path, f"cannot write ({e.strerror})") from None
     try:
         yield tmp_path
+        _take_mode(tmp_path, path)
         os.replace(tmp_path, path)
     except BaseException:
         tmp_path.unlink(missing_ok=True)
         raise
+
+
+def _temp_prefix(path: Path) -> str:
+    """``.<name>.<host>-`` : the temporaries of ``path`` written on this machine."""
+    return f".{path.name}.{socket.gethostname()}-"
+
+
+def _remove_stale_temporaries(path: Path) -> None:
+    prefix = _temp_prefix(path)
+    pattern = re.compile(re.escape(prefix) + r"(\d+)-[0-9a-f]{8}" + re.escape(path.suffix) + "$")
+    try:
+        names = [p for p in path.parent.iterdir() if p.name.startswith(prefix)]
+    except OSError:
+        return
+    for p in names:
+        m = pattern.match(p.name)
+        if m and not _alive(int(m.group(1))):
+            p.unlink(missing_ok=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:
+        return True  # someone else's process
+    return True
+
+
+_UMASK_LOCK = threading.Lock()
+
+
+def _umask() -> int:
+    with _UMASK_LOCK:  # reading the umask means setting it
+        mask = os.umask(0o022)
+        os.umask(mask)
+    return mask
+
+
+def _take_mode(tmp: Path, target: Path) -> None:
+    """Give ``tmp`` the mode (and group) of ``target``, or the umask's mode."""
+    try:
+        st = os.stat(target)
+    except FileNotFoundError:
+        os.chmod(tmp, 0o666 & ~_umask())
+        return
+    os.chmod(tmp, stat.S_IMODE(st.st_mode))
+    with contextlib.suppress(OSError):  # the group is kept where we may set it
+        os.chown(tmp, -1, st.st_gid)
 
 
 def write_bytes_atomic(path: str | os.PathLike, chunks: list[bytes]) -> None:
