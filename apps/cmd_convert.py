@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from prior.formats import READ_EXTENSIONS, WRITE_EXTENSIONS, read_curves_with_units, write_curves
-from prior.formats.common import UNIT_SCALE
+from prior.formats.common import UNIT_SCALE, FormatError
 
 
 def add_parser(sub) -> None:
@@ -36,7 +36,10 @@ def run(args) -> int:
     curves, scale, how = read_curves_with_units(args.input, units=args.from_units)
     names = {v: k for k, v in UNIT_SCALE.items()}
     in_units = names.get(scale, f"{scale:g} m")
-    args.output.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        args.output.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise FormatError(args.output, f"cannot make its folder ({e.strerror})") from None
     write_curves(args.output, curves, units=args.units)
     summary = {
         "strands": len(curves),

@@ -3,8 +3,9 @@
 ``read_curves(path)`` returns :class:`prior.strands.Curves` in metres;
 ``write_curves(path, curves, units=...)`` writes any format, chosen by the
 file extension. Writers are atomic (temporary file + rename); readers
-validate counts, sizes and values and raise :class:`FormatError` with one
-line naming the file and the problem.
+validate units, counts, lengths and values and raise :class:`FormatError`
+with one line naming the file and the problem. Whatever else a reader or
+writer raises on damaged bytes or a failing disk also becomes that one line.
 
 ============  =========  =====  ===================================
 extension     read       write  units in the file
@@ -25,8 +26,16 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import numpy as np
+
 from prior.formats import alembic, cem_hair, ply, tfx, usc_data, usd
-from prior.formats.common import FormatError, check_units, guess_units
+from prior.formats.common import (
+    FormatError,
+    bad_bytes_as_format_error,
+    check_finite,
+    check_units,
+    guess_units,
+)
 from prior.strands import Curves
 
 __all__ = [
@@ -79,7 +88,8 @@ def read_curves_with_units(
     ext = _extension(path, READ_EXTENSIONS, "read")
     if units is not None:
         check_units(units)
-    curves, declared = _READERS[ext](path)
+    with bad_bytes_as_format_error(path):
+        curves, declared = _READERS[ext](path)
     if len(curves) == 0:
         raise FormatError(path, "the file holds no strands")
     if units is not None:
@@ -88,13 +98,24 @@ def read_curves_with_units(
         scale, how = declared, "stored"
     else:
         scale, how = check_units(guess_units(curves.points)), "guessed"
-    return (curves if scale == 1.0 else curves.transformed(scale)), scale, how
+    if scale != 1.0:
+        with np.errstate(over="ignore", invalid="ignore"):
+            curves = curves.transformed(scale)
+        check_finite(curves, path)  # a huge metersPerUnit overflows float32
+    return curves, scale, how
 
 
 def write_curves(path: str | os.PathLike, curves: Curves, units: str = "m") -> None:
     """Write curves (metres) to ``path`` in ``units``; the format follows the extension."""
     ext = _extension(path, WRITE_EXTENSIONS, "write")
     scale = check_units(units)
+    try:
+        _write(ext, path, curves, scale, units)
+    except OSError as e:  # a disk that fills up or goes away while writing
+        raise FormatError(path, f"cannot write ({e.strerror or e})") from None
+
+
+def _write(ext: str, path, curves: Curves, scale: float, units: str) -> None:
     if ext in usc_data.EXTENSIONS:
         usc_data.write(path, curves, scale)
     elif ext in cem_hair.EXTENSIONS:

@@ -16,7 +16,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from prior.formats.common import UNIT_SCALE, FormatError, atomic_output, check_finite
+from prior.formats.common import (
+    FormatError,
+    atomic_output,
+    checked_curves,
+    library_error,
+    units_note,
+)
 from prior.strands import Curves
 
 EXTENSIONS = (".abc",)
@@ -103,7 +109,10 @@ def write(path, curves: Curves, scale: float, units: str, name: str = "strands")
                 param(AbcGeom.OInt32GeomParam, AbcGeom.OInt32GeomParamSample, "groom_guide",
                       imath.IntArrayFromBuffer(g), scope.kUniformScope)  # fmt: skip
 
-        _write()
+        try:
+            _write()
+        except RuntimeError as e:  # Alembic's C++ exceptions
+            raise FormatError(path, f"Alembic cannot write it ({library_error(e)})") from None
 
 
 def read(path) -> tuple[Curves, float | None]:
@@ -126,30 +135,44 @@ def read(path) -> tuple[Curves, float | None]:
         sample = schema.getValue()
         pts = np.array(sample.getPositions(), dtype=np.float32).reshape(-1, 3)
         counts = np.array(sample.getCurvesNumVertices(), dtype=np.int64)
-        if int(counts.sum()) != len(pts):
-            raise FormatError(path, f"{obj.getFullName()}: vertex counts do not match positions")
+        where = obj.getFullName()
+        if (counts >= 1).all() and int(counts.sum()) != len(pts):
+            raise FormatError(path, f"{where}: vertex counts do not match positions")
         widths = None
         wp = schema.getWidthsParam()
         if wp.valid():
             w = np.array(wp.getExpandedValue().getVals(), dtype=np.float32)
             widths = w if len(w) == len(pts) else (np.full(len(pts), w[0]) if len(w) == 1 else None)
-        arb = schema.getArbGeomParams()
-        root_uv = guide = None
-        if arb.valid():
-            names = [arb.getPropertyHeader(i).getName() for i in range(arb.getNumProperties())]
-            if "groom_root_uv" in names:
-                p = AbcGeom.IV2fGeomParam(arb, "groom_root_uv")
-                root_uv = np.array(p.getExpandedValue().getVals(), dtype=np.float32).reshape(-1, 2)
-            if "groom_guide" in names:
-                p = AbcGeom.IInt32GeomParam(arb, "groom_guide")
-                g = np.array(p.getExpandedValue().getVals()).astype(bool)
-                guide = g if len(g) == len(counts) else np.full(len(counts), bool(g[0]))
-            if "groomfit_units" in names:
-                p = AbcGeom.IStringGeomParam(arb, "groomfit_units")
-                units = str(p.getExpandedValue().getVals()[0])
-        parts.append(Curves(pts, counts, widths=widths, root_uv=root_uv, guide=guide))
+        root_uv, guide, file_units = _arb_params(schema.getArbGeomParams(), len(counts))
+        units = file_units or units
+        parts.append(
+            checked_curves(
+                path, pts, counts, widths=widths, root_uv=root_uv, guide=guide, where=where
+            )
+        )
     if not parts:
         raise FormatError(path, "no curves object in the Alembic archive")
-    out = Curves.cat(parts)
-    check_finite(out, path)
-    return out, UNIT_SCALE.get(units) if units else None
+    return Curves.cat(parts), units_note(path, units)
+
+
+def _arb_params(arb, n_curves: int) -> tuple[np.ndarray | None, np.ndarray | None, str | None]:
+    """``groom_root_uv`` ``(M, 2)``, ``groom_guide`` ``(N,)`` (one constant flag is
+    spread over the ``n_curves``) and ``groomfit_units`` of one curves object."""
+    _, AbcGeom, _ = _modules()
+    root_uv = guide = units = None
+    if not arb.valid():
+        return root_uv, guide, units
+    names = [arb.getPropertyHeader(i).getName() for i in range(arb.getNumProperties())]
+    if "groom_root_uv" in names:
+        p = AbcGeom.IV2fGeomParam(arb, "groom_root_uv")
+        root_uv = np.array(p.getExpandedValue().getVals(), dtype=np.float32).reshape(-1, 2)
+    if "groom_guide" in names:
+        p = AbcGeom.IInt32GeomParam(arb, "groom_guide")
+        guide = np.array(p.getExpandedValue().getVals()).astype(bool)
+        if len(guide) == 1:
+            guide = np.full(n_curves, bool(guide[0]))
+    if "groomfit_units" in names:
+        p = AbcGeom.IStringGeomParam(arb, "groomfit_units")
+        vals = p.getExpandedValue().getVals()
+        units = str(vals[0]) if len(vals) else ""
+    return root_uv, guide, units

@@ -20,10 +20,10 @@ import struct
 import numpy as np
 
 from prior.formats.common import (
-    UNIT_SCALE,
     FormatError,
-    check_finite,
+    checked_curves,
     read_file_bytes,
+    units_note,
     write_bytes_atomic,
 )
 from prior.strands import Curves
@@ -56,6 +56,8 @@ def read(path) -> tuple[Curves, float | None]:
 
     if flags & _SEGMENTS:
         counts = take(hairs, "<u2", "segments").astype(np.int64) + 1
+    elif 12 * hairs > len(buf) - pos:  # each hair has a point: bound it before np.full
+        raise FormatError(path, f"header says {hairs} hairs but the file has {len(buf)} bytes")
     else:
         counts = np.full(hairs, d_seg + 1, dtype=np.int64)
     if int(counts.sum()) != points:
@@ -73,10 +75,8 @@ def read(path) -> tuple[Curves, float | None]:
     if widths is None and d_thick > 0:
         widths = np.full(points, d_thick, dtype=np.float32)
     m = re.search(rb"groomfit units=(\w+)", info)
-    units = m.group(1).decode() if m else None
-    curves = Curves(xyz, counts, widths=widths)
-    check_finite(curves, path)
-    return curves, UNIT_SCALE.get(units) if units else None
+    units = m.group(1).decode("ascii", errors="replace") if m else None
+    return checked_curves(path, xyz, counts, widths=widths), units_note(path, units)
 
 
 def write(path, curves: Curves, scale: float, units: str) -> None:

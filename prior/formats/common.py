@@ -1,4 +1,4 @@
-"""Shared pieces of the file-format modules: errors, units, atomic writes."""
+"""Shared pieces of the file-format modules: errors, validation, units, atomic writes."""
 
 from __future__ import annotations
 
@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from prior import GroomfitError
+from prior.strands import Curves
 
 UNIT_SCALE = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 """Metres per file unit."""
@@ -24,7 +25,89 @@ class FormatError(GroomfitError):
     """A file that cannot be read or written; the message names the file."""
 
     def __init__(self, path: str | os.PathLike, problem: str) -> None:
-        super().__init__(f"{os.fspath(path)}: {problem}")
+        # one line whatever the problem text (library messages span lines)
+        super().__init__(f"{os.fspath(path)}: {' '.join(str(problem).split())}")
+
+
+@contextlib.contextmanager
+def bad_bytes_as_format_error(path: str | os.PathLike) -> Iterator[None]:
+    """Turn whatever a reader raises into a one-line FormatError.
+
+    The readers check what they read; this is the net under those checks, so
+    that damaged bytes never end in a traceback. The exception's type stays
+    in the message so that a reader bug is still recognisable.
+    """
+    try:
+        yield
+    except GroomfitError:
+        raise
+    except OSError as e:
+        raise FormatError(path, f"cannot read ({e.strerror or e})") from None
+    except Exception as e:
+        raise FormatError(path, f"cannot read it ({library_error(e)})") from None
+
+
+def library_error(e: BaseException) -> str:
+    """``Type: first line`` of an exception (library messages run to many lines)."""
+    lines = [line.strip() for line in str(e).splitlines() if line.strip()]
+    return f"{type(e).__name__}: {lines[0]}" if lines else type(e).__name__
+
+
+def checked_curves(
+    path: str | os.PathLike,
+    points: np.ndarray,
+    counts: np.ndarray,
+    *,
+    widths: np.ndarray | None = None,
+    root_uv: np.ndarray | None = None,
+    guide: np.ndarray | None = None,
+    where: str = "",
+) -> Curves:
+    """:class:`Curves` from a reader's arrays, or a FormatError saying what is wrong.
+
+    Args:
+        points: ``(P, 3)`` vertices; counts: ``(N,)`` vertices per curve, each >= 1,
+            summing to P; widths: ``(P,)``; root_uv: ``(N, 2)``; guide: ``(N,)``.
+        where: the part of the file they come from (e.g. a USD prim path).
+    """
+    at = f"{where}: " if where else ""
+    counts = np.asarray(counts)
+    if counts.ndim != 1:
+        raise FormatError(path, f"{at}vertex counts are not a list")
+    low = counts < 1
+    if low.any():
+        raise FormatError(
+            path,
+            f"{at}a curve has {int(counts[low][0])} vertices "
+            f"({int(low.sum())} of {len(counts)} have fewer than 1)",
+        )
+    points = np.asarray(points)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise FormatError(path, f"{at}points are not xyz triples (shape {points.shape})")
+    total = int(counts.sum())
+    if total != len(points):
+        raise FormatError(
+            path, f"{at}vertex counts sum to {total} but there are {len(points)} points"
+        )
+    for name, arr, shape in (
+        ("widths", widths, (total,)),
+        ("root_uv", root_uv, (len(counts), 2)),
+        ("guide", guide, (len(counts),)),
+    ):
+        if arr is not None and np.shape(arr) != shape:
+            raise FormatError(path, f"{at}{name} has shape {np.shape(arr)}, not {shape}")
+    curves = Curves(points, counts, widths=widths, root_uv=root_uv, guide=guide)
+    check_finite(curves, path)
+    return curves
+
+
+def units_note(path: str | os.PathLike, units: str | None) -> float | None:
+    """Metres per unit of a ``groomfit units=<u>`` note (None: no note)."""
+    if units is None:
+        return None
+    if units not in UNIT_SCALE:
+        raise FormatError(path, f"unknown units {units!r} in its 'groomfit units=' note")
+    return UNIT_SCALE[units]
 
 
 def check_finite(curves, path) -> None:

@@ -21,10 +21,10 @@ import re
 import numpy as np
 
 from prior.formats.common import (
-    UNIT_SCALE,
     FormatError,
-    check_finite,
+    checked_curves,
     read_file_bytes,
+    units_note,
     write_bytes_atomic,
 )
 from prior.strands import Curves
@@ -69,61 +69,116 @@ def write_elements(
 def read_elements(path) -> tuple[dict[str, np.ndarray], list[str]]:
     """Read a PLY file into ``{element: structured array}`` and its comments."""
     buf = read_file_bytes(path)
-    if not buf.startswith(b"ply"):
-        raise FormatError(path, "not a PLY file (no 'ply' signature)")
-    end = buf.find(b"end_header")
-    if end < 0:
-        raise FormatError(path, "PLY header has no end_header")
-    body_start = buf.index(b"\n", end) + 1
-    lines = buf[:end].decode("ascii", errors="replace").splitlines()
-    fmt, comments, layout = None, [], []
-    for line in lines[1:]:
-        words = line.split()
-        if not words:
-            continue
-        if words[0] == "format":
-            fmt = words[1]
-        elif words[0] == "comment":
-            comments.append(line[len("comment ") :])
-        elif words[0] == "element":
-            layout.append((words[1], int(words[2]), []))
-        elif words[0] == "property":
-            if not layout:
-                raise FormatError(path, "PLY property before any element")
-            if words[1] == "list":
-                raise FormatError(
-                    path,
-                    f"list property '{words[-1]}' in element '{layout[-1][0]}' is not supported",
-                )
-            if words[1] not in _TYPES:
-                raise FormatError(path, f"unknown PLY type {words[1]!r}")
-            layout[-1][2].append((words[2], _TYPES[words[1]]))
-    if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
-        raise FormatError(path, f"unknown PLY format {fmt!r}")
-    out: dict[str, np.ndarray] = {}
+    fmt, comments, layout, body_start = _header(path, buf)
     if fmt == "ascii":
-        rows = buf[body_start:].split()
-        pos = 0
-        for name, count, props in layout:
-            n = count * len(props)
-            if pos + n > len(rows):
-                raise FormatError(path, f"truncated in element '{name}'")
-            vals = np.array(rows[pos : pos + n], dtype=np.float64).reshape(count, len(props))
-            rec = np.empty(count, dtype=[(p, t) for p, t in props])
-            for j, (p, _) in enumerate(props):
-                rec[p] = vals[:, j]
-            out[name] = rec
-            pos += n
-        return out, comments
+        return _ascii_body(path, buf[body_start:], layout), comments
     order = "<" if fmt == "binary_little_endian" else ">"
+    out: dict[str, np.ndarray] = {}
     pos = body_start
     for name, count, props in layout:
+        if not props:
+            out[name] = np.empty(count, dtype=[])
+            continue
         dt = np.dtype([(p, order + t) for p, t in props])
         if pos + dt.itemsize * count > len(buf):
             raise FormatError(path, f"truncated in element '{name}' ({count} announced)")
         out[name] = np.frombuffer(buf, dtype=dt, count=count, offset=pos)
         pos += dt.itemsize * count
     return out, comments
+
+
+_Layout = list[tuple[str, int, list[tuple[str, str]]]]
+
+
+def _header(path, buf: bytes) -> tuple[str, list[str], _Layout, int]:
+    """The format, comments, ``[(element, count, [(property, dtype)])]`` and
+    the offset of the body, or a FormatError naming the bad header line."""
+    if not buf.startswith(b"ply"):
+        raise FormatError(path, "not a PLY file (no 'ply' signature)")
+    fmt, comments, layout = None, [], []
+    pos = buf.find(b"\n") + 1
+    while True:
+        nl = buf.find(b"\n", pos)
+        if nl < 0 or pos == 0:
+            if buf[pos:].strip() == b"end_header":
+                raise FormatError(path, "PLY end_header is not followed by a newline")
+            raise FormatError(path, "PLY header has no end_header")
+        line = buf[pos:nl].decode("ascii", errors="replace").rstrip("\r")
+        pos = nl + 1
+        words = line.split()
+        if words == ["end_header"]:
+            break
+        if not words:
+            continue
+        if words[0] == "format":
+            if len(words) < 2:
+                raise FormatError(path, "PLY 'format' line names no format")
+            fmt = words[1]
+        elif words[0] == "comment":
+            comments.append(line[len("comment ") :])
+        elif words[0] == "element":
+            layout.append(_element(path, words, layout))
+        elif words[0] == "property":
+            _property(path, words, layout)
+    if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
+        raise FormatError(path, f"unknown PLY format {fmt!r}")
+    return fmt, comments, layout, pos
+
+
+def _element(path, words: list[str], layout: _Layout) -> tuple[str, int, list]:
+    if len(words) != 3 or not re.fullmatch(r"[0-9]+", words[2]):
+        raise FormatError(path, f"PLY line {' '.join(words)!r}: want 'element NAME COUNT'")
+    if any(words[1] == name for name, _, _ in layout):
+        raise FormatError(path, f"PLY element '{words[1]}' is declared twice")
+    return words[1], int(words[2]), []
+
+
+def _property(path, words: list[str], layout: _Layout) -> None:
+    if not layout:
+        raise FormatError(path, "PLY property before any element")
+    element, _, props = layout[-1]
+    if len(words) > 1 and words[1] == "list":
+        raise FormatError(
+            path, f"list property '{words[-1]}' in element '{element}' is not supported"
+        )
+    if len(words) != 3:
+        raise FormatError(path, f"PLY line {' '.join(words)!r}: want 'property TYPE NAME'")
+    if words[1] not in _TYPES:
+        raise FormatError(path, f"unknown PLY type {words[1]!r}")
+    if any(words[2] == p for p, _ in props):
+        raise FormatError(
+            path, f"PLY property '{words[2]}' of element '{element}' is declared twice"
+        )
+    props.append((words[2], _TYPES[words[1]]))
+
+
+def _ascii_body(path, body: bytes, layout: _Layout) -> dict[str, np.ndarray]:
+    """The elements of an ascii body; integers must be whole and fit their type."""
+    rows = body.split()
+    out: dict[str, np.ndarray] = {}
+    pos = 0
+    for name, count, props in layout:
+        n = count * len(props)
+        if pos + n > len(rows):
+            raise FormatError(path, f"truncated in element '{name}'")
+        try:
+            vals = np.array(rows[pos : pos + n], dtype=np.float64).reshape(count, len(props))
+        except ValueError:
+            raise FormatError(path, f"a value of element '{name}' is not a number") from None
+        rec = np.empty(count, dtype=[(p, t) for p, t in props])
+        for j, (p, t) in enumerate(props):
+            col = vals[:, j]
+            if np.dtype(t).kind in "iu":
+                info = np.iinfo(t)
+                bad = (col != np.round(col)) | (col < info.min) | (col > info.max)
+                if bad.any():
+                    raise FormatError(
+                        path, f"{name} {p} = {col[bad][0]:g} does not fit a PLY {_NAMES[t]}"
+                    )
+            rec[p] = col
+        out[name] = rec
+        pos += n
+    return out
 
 
 def read(path) -> tuple[Curves, float | None]:
@@ -137,7 +192,13 @@ def read(path) -> tuple[Curves, float | None]:
     for need, rec in (("x", vert), ("y", vert), ("z", vert), ("vertex_count", strand)):
         if need not in rec.dtype.names:
             raise FormatError(path, f"PLY property '{need}' is missing")
-    counts = strand["vertex_count"].astype(np.int64)
+    names = strand.dtype.names
+    if ("root_u" in names) != ("root_v" in names):
+        raise FormatError(path, "PLY strand element has only one of root_u and root_v")
+    raw = strand["vertex_count"]
+    if raw.dtype.kind == "f" and not (np.isfinite(raw) & (raw == np.round(raw))).all():
+        raise FormatError(path, "a strand's vertex_count is not a whole number")
+    counts = raw.astype(np.int64)
     if (counts < 1).any():
         raise FormatError(path, "a strand has vertex_count < 1")
     if int(counts.sum()) != len(vert):
@@ -145,22 +206,20 @@ def read(path) -> tuple[Curves, float | None]:
             path,
             f"strand vertex counts sum to {int(counts.sum())} but there are {len(vert)} vertices",
         )
-    pts = np.stack([vert["x"], vert["y"], vert["z"]], axis=1)
-    names = strand.dtype.names
-    curves = Curves(
-        pts,
+    curves = checked_curves(
+        path,
+        np.stack([vert["x"], vert["y"], vert["z"]], axis=1),
         counts,
         widths=vert["width"] if "width" in vert.dtype.names else None,
         root_uv=np.stack([strand["root_u"], strand["root_v"]], 1) if "root_u" in names else None,
         guide=strand["guide"].astype(bool) if "guide" in names else None,
     )
-    check_finite(curves, path)
     units = None
     for c in comments:
         m = re.match(r"groomfit units=(\w+)", c)
         if m:
             units = m.group(1)
-    return curves, UNIT_SCALE.get(units) if units else None
+    return curves, units_note(path, units)
 
 
 def write(path, curves: Curves, scale: float, units: str) -> None:

@@ -14,7 +14,7 @@ import struct
 
 import numpy as np
 
-from prior.formats.common import FormatError, check_finite, read_file_bytes
+from prior.formats.common import FormatError, checked_curves, read_file_bytes
 from prior.strands import Curves
 
 EXTENSIONS = (".tfx",)
@@ -43,6 +43,5 @@ def read(path) -> tuple[Curves, float | None]:
     root_uv = None
     if off_suv and off_suv + 8 * strands <= len(buf):
         root_uv = np.frombuffer(buf, dtype="<f4", count=2 * strands, offset=off_suv).reshape(-1, 2)
-    curves = Curves(xyzw[:, :3], np.full(strands, per_strand), root_uv=root_uv)
-    check_finite(curves, path)
-    return curves, None
+    counts = np.full(strands, per_strand)
+    return checked_curves(path, xyzw[:, :3], counts, root_uv=root_uv), None

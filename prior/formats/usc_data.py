@@ -10,7 +10,7 @@ import struct
 
 import numpy as np
 
-from prior.formats.common import FormatError, check_finite, read_file_bytes, write_bytes_atomic
+from prior.formats.common import FormatError, checked_curves, read_file_bytes, write_bytes_atomic
 from prior.strands import Curves
 
 EXTENSIONS = (".data",)
@@ -50,9 +50,7 @@ def read(path) -> tuple[Curves, float | None]:
     first = np.cumsum(run) - run  # where each run lands in the output
     index = np.repeat(starts // 4 - first, run) + np.arange(int(run.sum()))
     points = floats[index].reshape(-1, 3)
-    curves = Curves(points, counts)
-    check_finite(curves, path)
-    return curves, None
+    return checked_curves(path, points, counts), None
 
 
 def write(path, curves: Curves, scale: float) -> None:

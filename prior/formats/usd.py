@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from prior.formats.common import FormatError, atomic_output, check_finite
+from prior.formats.common import FormatError, atomic_output, checked_curves, library_error
 from prior.strands import Curves
 
 EXTENSIONS = (".usd", ".usda", ".usdc")
@@ -31,39 +31,47 @@ def _pxr():
 
 
 def write(path, curves: Curves, scale: float, prim_name: str = "Strands") -> None:
-    Gf, Sdf, Usd, UsdGeom, Vt = _pxr()
+    _pxr()
+    from pxr import Tf
+
     with atomic_output(path) as tmp:
-        stage = Usd.Stage.CreateNew(str(tmp))
-        UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-        UsdGeom.SetStageMetersPerUnit(stage, scale)
-        root = UsdGeom.Xform.Define(stage, "/Groom")
-        stage.SetDefaultPrim(root.GetPrim())
-        prim = UsdGeom.BasisCurves.Define(stage, f"/Groom/{prim_name}")
-        prim.CreateTypeAttr(UsdGeom.Tokens.linear)
-        prim.CreateWrapAttr(UsdGeom.Tokens.nonperiodic)
-        pts = (curves.points.astype(np.float64) / scale).astype(np.float32)
-        prim.CreateCurveVertexCountsAttr(Vt.IntArray.FromNumpy(curves.counts.astype(np.int32)))
-        prim.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(pts))
-        widths = curves.widths
-        if widths is None:
-            widths = np.full(len(pts), DEFAULT_WIDTH_M, dtype=np.float32)
-        prim.CreateWidthsAttr(Vt.FloatArray.FromNumpy((widths / scale).astype(np.float32)))
-        prim.SetWidthsInterpolation(UsdGeom.Tokens.vertex)
-        if len(pts):
-            lo, hi = pts.min(axis=0), pts.max(axis=0)
-            prim.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*lo.tolist()), Gf.Vec3f(*hi.tolist())]))
-        api = UsdGeom.PrimvarsAPI(prim)
-        if curves.root_uv is not None:
-            pv = api.CreatePrimvar(
-                "groom_root_uv", Sdf.ValueTypeNames.Float2Array, UsdGeom.Tokens.uniform
-            )
-            pv.Set(Vt.Vec2fArray.FromNumpy(curves.root_uv.astype(np.float32)))
-        if curves.guide is not None:
-            pv = api.CreatePrimvar(
-                "groom_guide", Sdf.ValueTypeNames.IntArray, UsdGeom.Tokens.uniform
-            )
-            pv.Set(Vt.IntArray.FromNumpy(curves.guide.astype(np.int32)))
-        stage.GetRootLayer().Save()
+        try:
+            _write_stage(tmp, curves, scale, prim_name)
+        except Tf.ErrorException as e:
+            raise FormatError(path, f"USD cannot write it ({library_error(e)})") from None
+
+
+def _write_stage(tmp, curves: Curves, scale: float, prim_name: str) -> None:
+    Gf, Sdf, Usd, UsdGeom, Vt = _pxr()
+    stage = Usd.Stage.CreateNew(str(tmp))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, scale)
+    root = UsdGeom.Xform.Define(stage, "/Groom")
+    stage.SetDefaultPrim(root.GetPrim())
+    prim = UsdGeom.BasisCurves.Define(stage, f"/Groom/{prim_name}")
+    prim.CreateTypeAttr(UsdGeom.Tokens.linear)
+    prim.CreateWrapAttr(UsdGeom.Tokens.nonperiodic)
+    pts = (curves.points.astype(np.float64) / scale).astype(np.float32)
+    prim.CreateCurveVertexCountsAttr(Vt.IntArray.FromNumpy(curves.counts.astype(np.int32)))
+    prim.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(pts))
+    widths = curves.widths
+    if widths is None:
+        widths = np.full(len(pts), DEFAULT_WIDTH_M, dtype=np.float32)
+    prim.CreateWidthsAttr(Vt.FloatArray.FromNumpy((widths / scale).astype(np.float32)))
+    prim.SetWidthsInterpolation(UsdGeom.Tokens.vertex)
+    if len(pts):
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        prim.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*lo.tolist()), Gf.Vec3f(*hi.tolist())]))
+    api = UsdGeom.PrimvarsAPI(prim)
+    if curves.root_uv is not None:
+        pv = api.CreatePrimvar(
+            "groom_root_uv", Sdf.ValueTypeNames.Float2Array, UsdGeom.Tokens.uniform
+        )
+        pv.Set(Vt.Vec2fArray.FromNumpy(curves.root_uv.astype(np.float32)))
+    if curves.guide is not None:
+        pv = api.CreatePrimvar("groom_guide", Sdf.ValueTypeNames.IntArray, UsdGeom.Tokens.uniform)
+        pv.Set(Vt.IntArray.FromNumpy(curves.guide.astype(np.int32)))
+    stage.GetRootLayer().Save()
 
 
 def read(path) -> tuple[Curves, float | None]:
@@ -75,43 +83,48 @@ def read(path) -> tuple[Curves, float | None]:
         raise FormatError(path, f"USD cannot open it ({first.strip()})") from None
     if stage is None:
         raise FormatError(path, "USD cannot open it")
-    scale = UsdGeom.GetStageMetersPerUnit(stage)
-    parts = []
-    for prim in stage.Traverse():
-        if not prim.IsA(UsdGeom.BasisCurves):
-            continue
-        curves = UsdGeom.BasisCurves(prim)
-        pts = curves.GetPointsAttr().Get()
-        counts = curves.GetCurveVertexCountsAttr().Get()
-        if pts is None or counts is None:
-            continue
-        pts = np.asarray(pts, dtype=np.float64)
-        counts = np.asarray(counts, dtype=np.int64)
-        if int(counts.sum()) != len(pts):
-            raise FormatError(
-                path,
-                f"{prim.GetPath()}: curveVertexCounts sum to {int(counts.sum())}, {len(pts)} points",
-            )
-        xf = np.asarray(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(0.0), dtype=np.float64)
-        pts = pts @ xf[:3, :3] + xf[3, :3]  # USD matrices act on row vectors
-        widths = _expand(curves.GetWidthsAttr().Get(), curves.GetWidthsInterpolation(), counts)
-        api = UsdGeom.PrimvarsAPI(prim)
-        uv = api.GetPrimvar("groom_root_uv")
-        guide = api.GetPrimvar("groom_guide")
-        parts.append(
-            Curves(
-                pts,
-                counts,
-                widths=widths,
-                root_uv=np.asarray(uv.Get()) if uv and uv.HasValue() else None,
-                guide=np.asarray(guide.Get()).astype(bool) if guide and guide.HasValue() else None,
-            )
-        )
+    scale = float(UsdGeom.GetStageMetersPerUnit(stage))
+    if not (np.isfinite(scale) and scale > 0):
+        raise FormatError(path, f"metersPerUnit is {scale:g}; it must be a positive number")
+    parts = [_curves(path, prim) for prim in stage.Traverse() if prim.IsA(UsdGeom.BasisCurves)]
+    parts = [c for c in parts if c is not None]
     if not parts:
         raise FormatError(path, "no BasisCurves prim with points on the stage")
-    out = Curves.cat(parts)
-    check_finite(out, path)
-    return out, float(scale)
+    return Curves.cat(parts), scale
+
+
+def _curves(path, prim) -> Curves | None:
+    """The curves of one BasisCurves prim in world space (None: no points)."""
+    _, _, _, UsdGeom, _ = _pxr()
+    curves = UsdGeom.BasisCurves(prim)
+    pts = curves.GetPointsAttr().Get()
+    counts = curves.GetCurveVertexCountsAttr().Get()
+    if pts is None or counts is None:
+        return None
+    where = str(prim.GetPath())
+    pts = np.asarray(pts, dtype=np.float64)
+    counts = np.asarray(counts, dtype=np.int64)
+    if counts.ndim == 1 and (counts >= 1).all() and int(counts.sum()) != len(pts):
+        raise FormatError(
+            path, f"{where}: curveVertexCounts sum to {int(counts.sum())}, {len(pts)} points"
+        )
+    xf = np.asarray(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(0.0), dtype=np.float64)
+    if not np.isfinite(xf).all() or abs(np.linalg.det(xf[:3, :3])) < 1e-30:
+        raise FormatError(path, f"{where}: its transform is not invertible (a zero scale?)")
+    if pts.ndim == 2 and pts.shape[1] == 3:
+        pts = pts @ xf[:3, :3] + xf[3, :3]  # USD matrices act on row vectors
+    api = UsdGeom.PrimvarsAPI(prim)
+    uv = api.GetPrimvar("groom_root_uv")
+    guide = api.GetPrimvar("groom_guide")
+    return checked_curves(
+        path,
+        pts,
+        counts,
+        widths=_expand(curves.GetWidthsAttr().Get(), curves.GetWidthsInterpolation(), counts),
+        root_uv=np.asarray(uv.Get()) if uv and uv.HasValue() else None,
+        guide=np.asarray(guide.Get()).astype(bool) if guide and guide.HasValue() else None,
+        where=where,
+    )
 
 
 def _expand(widths, interpolation, counts: np.ndarray) -> np.ndarray | None:
