@@ -8,6 +8,7 @@ import os
 import signal
 import sys
 import threading
+import warnings
 from importlib.metadata import PackageNotFoundError, version
 
 # OpenMP threads that spin while they wait make torch ~10x slower when other
@@ -84,7 +85,12 @@ def _terminate(signum, frame) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    previous = None
+    previous, show = None, warnings.showwarning
+
+    def one_line(message, category, filename, lineno, file=None, line=None) -> None:
+        print(f"groomfit {args.command}: warning: {message}", file=sys.stderr)
+
+    warnings.showwarning = one_line  # as the errors: no source file and line
     if threading.current_thread() is threading.main_thread():
         previous = signal.signal(signal.SIGTERM, _terminate)
     try:
@@ -99,5 +105,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"groomfit {args.command}: terminated", file=sys.stderr)
         return 143
     finally:
+        warnings.showwarning = show
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)

@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import json
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -131,7 +132,11 @@ def _open_run(capture_dir, out: Path, cfg: FitConfig, resume, overwrite, progres
             f"{out} holds a reconstruction; pass --resume to continue it or --overwrite to start again"
         )
     folder.check_writable(overwrite)
-    capture = load_capture(capture_dir, auto_masks=cfg.run.auto_masks)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        capture = load_capture(capture_dir, auto_masks=cfg.run.auto_masks)
+    for w in caught:  # shown as usual, and kept for metrics.json
+        warnings.warn(w.message, w.category, stacklevel=3)
     prior = load_prior(cfg.run.prior, device=str(torch.device(cfg.run.device)))
     if cfg.run.mode == "hairstyle" and prior.hairstyle_size == 0:
         raise GroomfitError(f"the prior {prior.name!r} has no hairstyle code; use --mode full")
@@ -147,6 +152,7 @@ def _open_run(capture_dir, out: Path, cfg: FitConfig, resume, overwrite, progres
         folder.clear()
         state = {"version": CHECKPOINT_VERSION, "capture": where, "config": cfg.to_dict(),
                  "done": [], "history": {}, "seconds": {}, "stage": None, "step": 0}  # fmt: skip
+    state["warnings"] = [str(w.message) for w in caught]
     folder.claim("checkpoints")
     run = RunState(out, state, progress, on_step)
     run.save()
@@ -236,7 +242,7 @@ def _densify_and_fit(prior, guides, present, objective, align, cfg: FitConfig, r
         dense_out = read_curves(dense_path).points.reshape(-1, 100, 3)
         run.ckpt.remove("densified")  # stage 5 finished, but a kill may have come before
     elif fit and run.done("densify"):
-        saved = run.ckpt.load_tensors("densified")
+        saved = run.ckpt.load_tensors("densified", {"points": (-1, 100, 3), "root_uv": (-1, 2)})
         if saved is not None:
             densified = saved["points"], saved["root_uv"]
     if dense_out is None and densified is None:
@@ -285,4 +291,5 @@ def _metrics(state: dict, cfg: FitConfig, strands: int, guides: int, align) -> d
         "densify": state.get("densify"),
         "dense_fit": state.get("dense_fit"),
         "history": state["history"],
+        "warnings": state.get("warnings", []),
     }

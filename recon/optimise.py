@@ -59,11 +59,33 @@ class Checkpoints:
         with atomic_output(self.dir / f"{name}.safetensors") as tmp:
             save_file({k: v.detach().cpu().contiguous() for k, v in tensors.items()}, str(tmp))
 
-    def load_tensors(self, name: str) -> dict[str, torch.Tensor] | None:
+    def load_tensors(
+        self, name: str, expect: dict[str, tuple[int, ...]] | None = None
+    ) -> dict[str, torch.Tensor] | None:
+        """The tensors saved as ``name`` (None when there are none); ``expect``
+        names tensors that must be there, finite, with these shapes (-1: any
+        size). A damaged file is a one-line error that says how to start over."""
         from safetensors.torch import load_file
 
         path = self.dir / f"{name}.safetensors"
-        return load_file(str(path)) if path.is_file() else None
+        if not path.is_file():
+            return None
+        try:
+            tensors = load_file(str(path))
+        except Exception as e:  # safetensors raises its own error types on bad bytes
+            raise GroomfitError(
+                f"{path}: damaged checkpoint ({e}); rerun with --overwrite"
+            ) from None
+        for key, shape in (expect or {}).items():
+            t = tensors.get(key)
+            fits = t is not None and t.ndim == len(shape)
+            fits = fits and all(s in (-1, n) for s, n in zip(shape, t.shape, strict=True))
+            if not fits or not torch.isfinite(t).all():
+                raise GroomfitError(
+                    f"{path}: damaged checkpoint ({key} missing, of another shape or not "
+                    "finite); rerun with --overwrite"
+                )
+        return tensors
 
     def remove(self, name: str) -> None:
         (self.dir / f"{name}.safetensors").unlink(missing_ok=True)
@@ -163,7 +185,10 @@ def optimise(
     param = param.detach().clone().requires_grad_(True)
     opt = torch.optim.Adam([param], lr=lr)
     start = 0
-    saved = run.ckpt.load_tensors(name)
+    shape = tuple(param.shape)
+    saved = run.ckpt.load_tensors(name, {"param": shape, "step": (1,), "lr": (1,)})
+    if saved is not None and "adam_m" in saved:
+        saved = run.ckpt.load_tensors(name, {"adam_m": shape, "adam_v": shape, "adam_step": (1,)})
     hist = run.state["history"].setdefault(name, [])
     if saved is not None:
         with torch.no_grad():

@@ -204,7 +204,7 @@ def choose_hairstyle(prior, obj: Objective, codes: torch.Tensor) -> tuple[int, l
 
 def _hairstyle_start(prior, obj: Objective, cfg: FitConfig, run: RunState) -> torch.Tensor:
     """``(1, H)``: the best candidate, chosen once and checkpointed."""
-    init = run.ckpt.load_tensors("hairstyle_init")
+    init = run.ckpt.load_tensors("hairstyle_init", {"u": (1, prior.hairstyle_size)})
     if init is not None:
         return init["u"].to(prior.roots.device)
     codes = hairstyle_candidates(prior, cfg, progress=run.progress)

@@ -80,7 +80,7 @@ from recon.distortion import SUPPORTED_MODELS, pycolmap_undistortion_maps
 if TYPE_CHECKING:
     from recon.align import HeadAlignment
 
-__all__ = ["View", "Capture", "load_capture", "IMAGE_EXTENSIONS"]
+__all__ = ["FULL_MASK", "IMAGE_EXTENSIONS", "MIN_VIEWS", "Capture", "View", "load_capture"]
 
 _PINHOLE_MODELS = ("SIMPLE_PINHOLE", "PINHOLE")
 _READERS = {"colmap": colmap_entries, "transforms": transforms_entries, "npz": npz_entries}
@@ -331,6 +331,7 @@ def load_capture(
             "(GrabCut foreground, texture-seeded hair); provide real masks for a good fit",
             stacklevel=2,
         )
+    _warn_doubtful(root, views)
     return Capture(
         views=views,
         points=points,
@@ -340,3 +341,29 @@ def load_capture(
         auto_masks=masks is None,
         normalization=normalization,
     )
+
+
+FULL_MASK = 0.95
+"""A hair mask covering more than this fraction of its photo is doubted (a warning)."""
+
+MIN_VIEWS = 4
+"""Fewer views than this leave the hair's depth barely constrained (a warning)."""
+
+
+def _warn_doubtful(root: Path, views: list[View]) -> None:
+    """Warnings, not errors: masks that cover nearly the whole photo (an all-white
+    mask still gets most of a view's weight in the fit) and very few views."""
+    for v in views:
+        cover = float(v.mask.mean())
+        if cover > FULL_MASK:
+            warnings.warn(
+                f"view {v.stem!r}: the hair mask covers {cover:.0%} of the photo; "
+                "is it a hair mask?",
+                stacklevel=3,
+            )
+    if len(views) < MIN_VIEWS:
+        warnings.warn(
+            f"capture {root}: {len(views)} view(s); with fewer than {MIN_VIEWS} the depth of "
+            "the hair is barely constrained and the fit follows the prior",
+            stacklevel=3,
+        )

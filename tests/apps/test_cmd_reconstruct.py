@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import json
 
+import torch
+
 from recon.fit import STAGES
 from tests.apps.conftest import FAST, cli
 
@@ -32,6 +34,21 @@ def test_cli_reconstruct_end_to_end_and_bad_input(capture, tmp_path, capsys):
     assert (
         state["config"]["densify"]["refine"]["wisps"] == 0 and not state["config"]["run"]["report"]
     )
+    # a damaged checkpoint is one line under --resume, whatever is wrong with it
+    from safetensors.torch import save_file
+
+    ckpt = out / "checkpoints" / "strands.safetensors"
+    good = ckpt.read_bytes()
+    for damage in ("bytes", "shape"):
+        if damage == "bytes":
+            ckpt.write_bytes(good[: len(good) // 2])
+        else:
+            save_file({"param": torch.zeros(3, 2), "step": torch.tensor([2]),
+                       "lr": torch.tensor([0.1])}, str(ckpt))  # fmt: skip
+        assert cli("reconstruct", capture, "-o", out, "--resume", "--quiet", *FAST) == 2, damage
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "strands.safetensors: damaged checkpoint" in err[0], damage
+        assert "--overwrite" in err[0]
 
 
 def test_fitted_codes_feed_densify_and_sample(capture, tmp_path, capsys):
@@ -55,8 +72,11 @@ def test_fitted_codes_feed_densify_and_sample(capture, tmp_path, capsys):
 def test_cli_dense_steps(capture, tmp_path, capsys):
     out = tmp_path / "cli"
     assert cli("reconstruct", capture, "-o", out, "--json", "--dense-steps", 2, *FAST) == 0
-    assert json.loads(capsys.readouterr().out)["stage_seconds"]["dense_fit"] > 0
+    s = json.loads(capsys.readouterr().out)
     m = json.loads((out / "metrics.json").read_text())
+    # the stage times are the run's, parts of the command's total
+    assert s["stage_seconds"] == {k: v["seconds"] for k, v in m["stages"].items()}
+    assert sum(s["stage_seconds"].values()) <= s["seconds"] + 1e-3  # seconds: 3 decimals
     assert m["dense_fit"]["steps"] == 2 and len(m["history"]["dense_fit"]) == 2
     assert cli("reconstruct", capture, "-o", tmp_path / "bad", "--dense-steps", -1, *FAST) == 2
     assert "dense-steps" in capsys.readouterr().err
@@ -101,3 +121,22 @@ def test_cli_reconstruct_never_removes_what_it_did_not_write(capture, tmp_path, 
     written = {n for n in OUTPUTS if (q / n).exists()}
     listed = set(RunFolder(q).listed())
     assert written <= listed and not listed & {"report.html", "report", "demo.json"}
+
+
+def test_cli_reconstruct_warns_of_a_full_mask_and_few_views(tmp_path, capsys):
+    import cv2
+
+    from tests.conftest import tiny_capture
+
+    few = tiny_capture(tmp_path / "few", "bob", 3, 1500, views=3)
+    mask = sorted((few / "masks").glob("*.png"))[0]
+    cv2.imwrite(str(mask), cv2.imread(str(mask), cv2.IMREAD_GRAYSCALE) * 0 + 255)
+    out = tmp_path / "out"
+    assert cli("reconstruct", few, "-o", out, "--quiet", *FAST) == 0
+    err = capsys.readouterr().err.splitlines()  # one line each, as the errors
+    assert (f"groomfit reconstruct: warning: view '{mask.stem}': the hair mask covers 100% of "
+            "the photo; is it a hair mask?") in err  # fmt: skip
+    assert any(w.startswith("groomfit reconstruct: warning: capture ") and "3 view(s)" in w
+               for w in err)  # fmt: skip
+    warned = json.loads((out / "metrics.json").read_text())["warnings"]
+    assert any("covers 100%" in w for w in warned) and any("3 view(s)" in w for w in warned)
