@@ -52,7 +52,14 @@ from scipy.spatial import cKDTree
 from prior import GroomfitError
 from prior.strands import Curves, Strands
 
-__all__ = ["THRESHOLDS", "metric_keys", "point_tangents", "reference_scores", "scores"]
+__all__ = [
+    "THRESHOLDS",
+    "metric_keys",
+    "oriented_scores",
+    "point_tangents",
+    "reference_scores",
+    "scores",
+]
 
 THRESHOLDS: tuple[tuple[float, float], ...] = ((2.0, 20.0), (3.0, 30.0), (4.0, 40.0))
 """(distance in mm, angle in degrees) pairs of the protocol."""
@@ -381,14 +388,64 @@ def scores(
     """
     p_pts, p_cnt = _as_groom(pred, "pred")
     g_pts, g_cnt = _as_groom(gt, "gt")
+    return _scores_of(
+        p_pts, point_tangents(p_pts, p_cnt), g_pts, point_tangents(g_pts, g_cnt),
+        thresholds, max_points, seed, workers,
+    )  # fmt: skip
+
+
+def _as_oriented(points, tangents, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(P, 3)`` float64 points and unit tangents of an oriented point set, validated."""
+    p = np.asarray(points, dtype=np.float64)
+    t = np.asarray(tangents, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3 or t.shape != p.shape:
+        raise GroomfitError(f"{name} points and tangents must be (P, 3), got {p.shape}, {t.shape}")
+    if not len(p):
+        raise GroomfitError(f"{name} point set is empty")
+    if not (np.isfinite(p).all() and np.isfinite(t).all()):
+        raise GroomfitError(f"{name} has non-finite points or tangents")
+    n = np.sqrt(np.einsum("ij,ij->i", t, t))
+    return p, t * np.divide(1.0, n, out=np.zeros_like(n), where=n > 0)[:, None]
+
+
+def oriented_scores(
+    pred_points,
+    pred_tangents,
+    gt_points,
+    gt_tangents,
+    *,
+    thresholds: Sequence[tuple[float, float]] = THRESHOLDS,
+    max_points: int | None = None,
+    seed: int = 0,
+    workers: int = -1,
+) -> dict[str, float]:
+    """:func:`scores` of oriented point sets (e.g. a 3D line field, LPMVS output).
+
+    Args:
+        pred_points, pred_tangents: ``(P, 3)`` points (metres) and their
+            undirected tangents (normalised here; a zero tangent never matches).
+        gt_points, gt_tangents: ``(G, 3)`` the same for the ground truth
+            (e.g. a groom's points and :func:`point_tangents`).
+        thresholds, max_points, seed, workers: as for :func:`scores`.
+
+    Returns:
+        the keys of :func:`metric_keys`, defined as for :func:`scores`.
+    """
+    p_pts, p_tan = _as_oriented(pred_points, pred_tangents, "pred")
+    g_pts, g_tan = _as_oriented(gt_points, gt_tangents, "gt")
+    return _scores_of(p_pts, p_tan, g_pts, g_tan, thresholds, max_points, seed, workers)
+
+
+def _scores_of(p_pts, p_tan, g_pts, g_tan, thresholds, max_points, seed, workers):
+    """The matching of :func:`scores` on validated points and unit tangents."""
     if max_points is not None and (int(max_points) != max_points or max_points < 1):
         raise GroomfitError(f"max_points must be a positive integer, not {max_points!r}")
     _limits(thresholds)
     workers = _workers(workers)
     # Matching is by position only, so both sides may be reordered freely.
     small = len(p_pts) <= len(g_pts)
-    p_pts, p_tan, p_tree, p_ord = _coherent(p_pts, point_tangents(p_pts, p_cnt), small)
-    g_pts, g_tan, g_tree, g_ord = _coherent(g_pts, point_tangents(g_pts, g_cnt), not small)
+    p_pts, p_tan, p_tree, p_ord = _coherent(p_pts, p_tan, small)
+    g_pts, g_tan, g_tree, g_ord = _coherent(g_pts, g_tan, not small)
     rng = np.random.default_rng(seed)
     p_ord = _subset(len(p_pts), p_ord, max_points, rng)
     g_ord = _subset(len(g_pts), g_ord, max_points, rng)
