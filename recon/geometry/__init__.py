@@ -1,0 +1,185 @@
+"""Multi-view hair geometry: the hair volume and a 3D line field, before any strand.
+
+:func:`hair_geometry` runs after the head alignment (:mod:`recon.stages`): it
+carves the hair volume from the masks (:mod:`recon.geometry.volume`), then
+finds oriented points on its outer surface whose 2D orientations agree across
+the views (:mod:`recon.geometry.lines`). :mod:`recon.geometry.files` writes
+them (``lines.ply``, ``volume.npz``); :mod:`recon.geometry.score` compares them
+with a ground-truth groom.
+
+Frame: the fit's -- the template head frame in metres, the head scaled by the
+alignment's per-axis scale; :func:`recon.geometry.files.to_frame` maps results
+to the export frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+import torch
+
+from prior import GroomfitError
+from recon.geometry.lines import LineViews, fuse, line_points
+from recon.geometry.volume import ViewData, Volume, hair_volume, surface_depth, surface_voxels
+
+__all__ = ["GeometryConfig", "HairGeometry", "hair_geometry"]
+
+
+@dataclass(frozen=True)
+class GeometryConfig:
+    """Settings of :func:`hair_geometry`.
+
+    Attributes:
+        voxel_mm: edge of the hair volume's voxels (mm).
+        k: views that may put a hair voxel outside their mask (wrong masks,
+            bumped cameras) before it is carved.
+        min_views: views that must see a voxel inside their mask.
+        stride: every ``stride``-th mask pixel per axis starts a ray.
+        depth_range_mm: how far behind the hull's surface a ray is searched (mm).
+        depth_step_mm: the search step along the ray (mm).
+        max_angle_deg: largest angle between a tangent and an agreeing view's plane.
+        min_inliers: views (the starting one included) that must agree on a point.
+        min_orient_conf: orientation confidence a starting pixel needs.
+        min_confidence: confidence in [0, 1] a point needs to be kept.
+        fuse_mm: one point per cell of this size (mm) survives.
+    """
+
+    voxel_mm: float = 2.0
+    k: int = 1
+    min_views: int = 2
+    stride: int = 2
+    depth_range_mm: float = 10.0
+    depth_step_mm: float = 1.0
+    max_angle_deg: float = 10.0
+    min_inliers: int = 3
+    min_orient_conf: float = 0.3
+    min_confidence: float = 0.5
+    fuse_mm: float = 1.0
+
+    def __post_init__(self) -> None:
+        positive = ("voxel_mm", "depth_range_mm", "depth_step_mm", "max_angle_deg", "fuse_mm")
+        for name in positive:
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
+                raise GroomfitError(f"geometry: {name} must be a positive number, not {value!r}")
+        for name, least in (("k", 0), ("min_views", 1), ("stride", 1), ("min_inliers", 2)):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < least:
+                raise GroomfitError(
+                    f"geometry: {name} must be an integer >= {least}, not {value!r}"
+                )
+        for name in ("min_orient_conf", "min_confidence"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and 0 <= value <= 1):
+                raise GroomfitError(f"geometry: {name} must be in [0, 1], not {value!r}")
+        if self.max_angle_deg >= 90:
+            raise GroomfitError("geometry: max_angle_deg must be below 90")
+        if not 0.5 <= self.voxel_mm <= 50:
+            raise GroomfitError(f"geometry: voxel_mm must be in [0.5, 50], not {self.voxel_mm}")
+
+    def offsets(self) -> np.ndarray:
+        """``(K,)`` depths (metres) searched along a ray, relative to the hull's surface."""
+        step = self.depth_step_mm / 1000
+        return np.arange(-self.voxel_mm / 1000, self.depth_range_mm / 1000 + 0.5 * step, step)
+
+    @classmethod
+    def names(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in fields(cls))
+
+
+@dataclass
+class HairGeometry:
+    """The result of :func:`hair_geometry` (fit frame, metres).
+
+    Attributes:
+        points: ``(N, 3)`` float32 points on the outer hair surface.
+        tangents: ``(N, 3)`` float32 unit undirected strand tangents.
+        confidence: ``(N,)`` float32 in [0, 1].
+        inliers: ``(N,)`` int views that agree on each point.
+        volume: the hair :class:`recon.geometry.volume.Volume`.
+    """
+
+    points: np.ndarray
+    tangents: np.ndarray
+    confidence: np.ndarray
+    inliers: np.ndarray
+    volume: Volume
+
+
+def _box(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where hair can be: the head's bounds grown by 20 cm, 60 cm downwards."""
+    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+    return lo - np.array([0.2, 0.6, 0.2]), hi + np.array([0.2, 0.2, 0.2])
+
+
+def hair_geometry(views, orients, alignment, head, config: GeometryConfig | None = None,
+                  progress=None) -> HairGeometry:  # fmt: skip
+    """The hair volume and the line field of a capture.
+
+    Args:
+        views: the capture's views (:class:`recon.capture.View`, capture frame,
+            pinhole cameras), e.g. from :func:`recon.stages.load_views`.
+        orients: ``[(theta (H, W), conf (H, W))]`` per view
+            (:func:`recon.stages.orientations`).
+        alignment: the :class:`recon.align.HeadAlignment` of the capture.
+        head: the template head (:class:`prior.head.TemplateHead`).
+        config: the settings.
+        progress: optional ``callable(str)`` for one-line progress messages.
+
+    Returns:
+        the :class:`HairGeometry` in the fit frame.
+    """
+    from recon.project import head_depth
+
+    cfg = config or GeometryConfig()
+    say = progress or (lambda message: None)
+    if len(views) != len(orients):
+        raise GroomfitError(f"geometry: {len(views)} views but {len(orients)} orientation maps")
+    if len(views) < cfg.min_inliers:
+        raise GroomfitError(f"geometry: {len(views)} views; at least {cfg.min_inliers} needed")
+    cams = alignment.head_frame_cameras([v.camera for v in views])
+    scale = np.asarray(alignment.per_axis_scale, dtype=np.float64)
+    verts = np.asarray(head.mesh.vertices) * scale
+    faces = torch.from_numpy(np.asarray(head.mesh.faces))
+    data = [
+        ViewData.build(c, v.mask, head_depth(c, torch.from_numpy(verts), faces).numpy())
+        for c, v in zip(cams, views, strict=True)
+    ]
+    scale_t = torch.as_tensor(scale, dtype=torch.float32)
+
+    def inside_head(points: torch.Tensor) -> torch.Tensor:
+        return head.sdf(points / scale_t) < 0
+
+    voxel = cfg.voxel_mm / 1000
+    volume = hair_volume(data, _box(verts), voxel, cfg.k, cfg.min_views, inside_head)
+    say(f"volume: {int(volume.occupied.sum())} voxels of {cfg.voxel_mm:g} mm")
+    surface = surface_voxels(volume)
+    lviews = [
+        LineViews.build(d, theta, conf, surface_depth(volume, d.camera, surface))
+        for d, (theta, conf) in zip(data, orients, strict=True)
+    ]
+    found = [
+        line_points(
+            i,
+            lviews,
+            stride=cfg.stride,
+            offsets=cfg.offsets(),
+            max_angle_deg=cfg.max_angle_deg,
+            min_views=cfg.min_inliers,
+            min_conf=cfg.min_orient_conf,
+        )  # fmt: skip
+        for i in range(len(lviews))
+    ]
+    pts, tan, conf, inl = (torch.cat([f[j] for f in found]) for j in range(4))
+    good = conf >= cfg.min_confidence
+    pts, tan, conf, inl = pts[good], tan[good], conf[good], inl[good]
+    keep = fuse(pts, conf, cfg.fuse_mm / 1000)
+    say(f"lines: {len(keep)} points")
+    return HairGeometry(
+        pts[keep].numpy().astype(np.float32),
+        tan[keep].numpy().astype(np.float32),
+        conf[keep].numpy().astype(np.float32),
+        inl[keep].numpy(),
+        volume,
+    )
