@@ -23,6 +23,7 @@ from prior.formats.common import (
     library_error,
     units_note,
 )
+from prior.formats.native import in_child
 from prior.strands import Curves
 
 EXTENSIONS = (".abc",)
@@ -116,7 +117,15 @@ def write(path, curves: Curves, scale: float, units: str, name: str = "strands")
 
 
 def read(path) -> tuple[Curves, float | None]:
-    """Curves in file units and the file's metres per unit (None if unknown)."""
+    """Curves in file units and the file's metres per unit (None if unknown).
+
+    Read in a child process: Ogawa can segfault on a damaged file.
+    """
+    _modules()
+    return in_child(path, "Alembic", _read, path)
+
+
+def _read(path) -> tuple[Curves, float | None]:
     Abc, AbcGeom, _ = _modules()
     try:
         archive = Abc.IArchive(str(path))

@@ -25,8 +25,9 @@ class FormatError(GroomfitError):
     """A file that cannot be read or written; the message names the file."""
 
     def __init__(self, path: str | os.PathLike, problem: str) -> None:
-        # one line whatever the problem text (library messages span lines)
-        super().__init__(f"{os.fspath(path)}: {' '.join(str(problem).split())}")
+        self.path = os.fspath(path)
+        self.problem = " ".join(str(problem).split())  # one line, whatever the library said
+        super().__init__(f"{self.path}: {self.problem}")
 
 
 @contextlib.contextmanager
@@ -38,7 +39,8 @@ def bad_bytes_as_format_error(path: str | os.PathLike) -> Iterator[None]:
     in the message so that a reader bug is still recognisable.
     """
     try:
-        yield
+        with np.errstate(all="ignore"):  # NaN and overflow in casts: refused by the checks
+            yield
     except GroomfitError:
         raise
     except OSError as e:

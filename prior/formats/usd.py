@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from prior.formats.common import FormatError, atomic_output, checked_curves, library_error
+from prior.formats.native import quiet_stderr
 from prior.strands import Curves
 
 EXTENSIONS = (".usd", ".usda", ".usdc")
@@ -75,6 +76,12 @@ def _write_stage(tmp, curves: Curves, scale: float, prim_name: str) -> None:
 
 
 def read(path) -> tuple[Curves, float | None]:
+    _pxr()
+    with quiet_stderr():  # usd-core prints its warnings on damaged files to fd 2
+        return _read(path)
+
+
+def _read(path) -> tuple[Curves, float | None]:
     _, _, Usd, UsdGeom, _ = _pxr()
     try:
         stage = Usd.Stage.Open(str(path))
