@@ -94,7 +94,12 @@ class RunFolder:
             self._write(listed + new)
 
     def _write(self, names: list[str]) -> None:
-        self.path.mkdir(parents=True, exist_ok=True)
+        try:
+            self.path.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise GroomfitError(
+                f"{self.path}: cannot make the output folder ({e.strerror})"
+            ) from None
         write_bytes_atomic(
             self.manifest, [(json.dumps({"outputs": names}, indent=1) + "\n").encode()]
         )

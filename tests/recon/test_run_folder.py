@@ -67,3 +67,9 @@ def test_a_damaged_manifest_is_one_line_and_removes_nothing(tmp_path, text):
     with pytest.raises(GroomfitError, match="manifest"):
         RunFolder(tmp_path).clear()
     assert (tmp_path / "groom.data").read_text() == "x"
+
+
+def test_an_output_folder_that_cannot_be_made_is_one_line(tmp_path):
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(GroomfitError, match="cannot make the output folder"):
+        RunFolder(tmp_path / "file" / "run").clear()
