@@ -46,6 +46,55 @@ def head():
     return template_head()
 
 
+@pytest.fixture(scope="session")
+def capture(tmp_path_factory) -> Path:
+    """A 6-view 96² capture of a bob, in a random similarity frame (shared by the
+    fit and command tests; nothing may write into it)."""
+    from recon.render import random_similarity
+
+    path = tiny_capture(tmp_path_factory.mktemp("capture"), "bob", 3, 1500, views=6,
+                        frame=random_similarity(2))  # fmt: skip
+    before = _listing(path)
+    yield path
+    assert _listing(path) == before, "a test wrote into the shared capture"
+
+
+def _listing(folder: Path) -> dict[str, tuple[int, int]]:
+    """``{relative path: (size, mtime_ns)}`` of every file under ``folder``."""
+    return {str(p.relative_to(folder)): (p.stat().st_size, p.stat().st_mtime_ns)
+            for p in folder.rglob("*") if p.is_file()}  # fmt: skip
+
+
+@pytest.fixture(scope="session")
+def calibrate_scene(tmp_path_factory):
+    """``(root, cameras)``: ``root/photos`` (12 PNGs of tests/recon/calibrate_scene.py's
+    scene) and ``root/masks`` (the box), for the SfM and ``groomfit calibrate`` tests."""
+    from tests.recon.calibrate_scene import build_scene
+
+    root = tmp_path_factory.mktemp("calibrate-scene")
+    return root, build_scene(root)
+
+
+@pytest.fixture(scope="session")
+def parting_penetration(head) -> dict[str, float]:
+    """Per mille of strands inside the head after upsampling the held-out centre
+    parting (the first test seed after the upsampler's validation seeds, as
+    ``groomfit eval prior`` takes it) by method: nearest, bilinear, neural."""
+    from prior.densify import upsample
+    from prior.refine import penetration_permille
+    from prior.synth import generate
+    from prior.synth.dataset import TEST_SEED_BASE
+    from prior.upsampler import VALIDATION_SEEDS
+
+    g = generate("centre_part", TEST_SEED_BASE + VALIDATION_SEEDS, roots="guide", head=head)
+    return {
+        m: penetration_permille(
+            upsample(g.strands, texels=g.texels, method=m, head=head), head, per="strand"
+        )
+        for m in ("nearest", "bilinear", "neural")
+    }
+
+
 def random_curves(rng: np.random.Generator, n: int = 20, ragged: bool = True, extras: bool = True):
     """Random wavy curves in metres, ragged vertex counts by default."""
     from prior.strands import Curves

@@ -1,11 +1,8 @@
-"""Shared by the command tests: a tiny rendered capture and the flags that
-make a reconstruction of it take seconds."""
+"""Shared by the command tests: the flags that make a reconstruction of the
+tiny rendered capture (the ``capture`` fixture of tests/conftest.py) take
+seconds, and the CLI in this process."""
 
 from __future__ import annotations
-
-import pytest
-
-from tests.conftest import tiny_capture
 
 FAST = ["--hairstyle-steps", 2, "--strand-steps", 2, "--candidates", 2, "--duplicates", 1,
         "--wisps", 0, "--max-image-size", 96, "--no-report"]  # fmt: skip
@@ -17,12 +14,3 @@ def cli(*argv) -> int:
     from apps.cli import main
 
     return main([str(a) for a in argv])
-
-
-@pytest.fixture(scope="module")
-def capture(tmp_path_factory):
-    """A 6-view 96² capture of a bob, in a random similarity frame."""
-    from recon.render import random_similarity
-
-    return tiny_capture(tmp_path_factory.mktemp("capture"), "bob", 3, 1500, views=6,
-                        frame=random_similarity(2))  # fmt: skip

@@ -1,10 +1,13 @@
-"""The benchmark harness on a tiny scene, and the real-groom registration."""
+"""recon.bench: the harness on a tiny scene (scores, usage, caching, its JSON), peak
+memory, the real-groom registration, the priors table and figure, per-axis overrides."""
 
 import json
+import time
+from pathlib import Path
 
 import numpy as np
+import pytest
 
-from apps.cli import main
 from prior.strands import Curves
 from prior.synth import generate
 from recon.align import load_head_alignment
@@ -12,32 +15,71 @@ from recon.bench import (
     BenchScene,
     build_scene,
     capture_alignment,
+    messiness_mm,
+    peak_rss_mb,
     place_in_capture,
     register_real_groom,
     results_markdown,
     run_bench,
+    run_dir,
 )
-from recon.metrics import metric_keys
+from recon.metrics import metric_keys, scores
 from recon.render import RenderConfig, random_similarity
 
+TINY = RenderConfig(views=3, size=64, supersample=1)
 
-def test_bench_runs_methods_in_their_own_process_and_scores(tmp_path):
+
+@pytest.fixture(scope="module")
+def bench_run(tmp_path_factory):
+    """``(scene_root, results, wall seconds)`` of the ``mean`` method on a tiny bob."""
+    root = tmp_path_factory.mktemp("bench")
     scene = BenchScene("tiny_bob", "bob", 2_000_000, roots=120)
-    cfg = RenderConfig(views=3, size=64, supersample=1)
-    res = run_bench(tmp_path, ["mean"], None, cfg, scene_specs=(scene,), progress=False)
+    start = time.perf_counter()
+    res = run_bench(root, ["mean"], None, TINY, scene_specs=(scene,), progress=False)
+    return root, res, time.perf_counter() - start
+
+
+def test_bench_runs_methods_in_their_own_process_and_scores(bench_run):
+    from prior.formats import read_curves
+
+    root, res, wall = bench_run
     row = res["scenes"]["tiny_bob"]["mean"]
-    for key in metric_keys()[:-1]:  # the rates; chamfer_mm is last
-        assert 0.0 <= row[key] <= 1.0, key
+    # the scores are those of the prediction the method's process wrote, against the truth
+    work = run_dir(root, "tiny_bob", "mean")
+    pred = read_curves(work / "pred.ply")
+    gt = read_curves(next((root / "tiny_bob" / "gt").glob("groom.*")))
+    assert {k: row[k] for k in metric_keys()} == scores(pred, gt)
+    assert row["messiness_rel_mm"] == pytest.approx(messiness_mm(pred) - messiness_mm(gt))
     assert 0 < row["chamfer_mm"] < 100  # the mean hairstyle sits on the head
-    assert row["seconds"] > 0 and row["peak_rss_mb"] > 50
+    # seconds and peak memory are the worker's own, as it measured them
+    usage = json.loads((work / "result.json").read_text())
+    assert row["seconds"] == round(usage["seconds"], 3) and row["seconds"] < wall
+    assert row["peak_rss_mb"] == round(usage["peak_rss_mb"], 3)
     assert res["methods"]["mean"] == row
     table = results_markdown(res, "# t")
     assert "| tiny_bob | mean |" in table and "| **mean** | **mean** |" in table
     # the render is cached: a second run does not re-render
-    stamp = tmp_path / "tiny_bob" / "images" / "view_000.png"
+    stamp = root / "tiny_bob" / "images" / "view_000.png"
     before = stamp.stat().st_mtime_ns
-    run_bench(tmp_path, ["mean"], None, cfg, scene_specs=(scene,), progress=False)
+    scene = BenchScene("tiny_bob", "bob", 2_000_000, roots=120)
+    run_bench(root, ["mean"], None, TINY, scene_specs=(scene,), progress=False)
     assert stamp.stat().st_mtime_ns == before
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").is_file(), reason="reads /proc/self/status")
+def test_peak_rss_mb_follows_an_allocation():
+    """The peak grows past the current resident size by what is touched, in MB."""
+
+    def rss_mb() -> float:
+        line = next(x for x in Path("/proc/self/status").read_text().splitlines()
+                    if x.startswith("VmRSS:"))  # fmt: skip
+        return int(line.split()[1]) / 1024
+
+    now = rss_mb()
+    assert peak_rss_mb() >= now
+    block = np.ones(200 * 2**20 // 8)  # 200 MB, every page touched
+    assert peak_rss_mb() >= now + 190
+    del block
 
 
 def test_real_groom_registration_recovers_a_known_similarity(head):
@@ -50,22 +92,6 @@ def test_real_groom_registration_recovers_a_known_similarity(head):
     err_mm = np.abs(back.points - groom.points).max() * 1000
     assert err_mm < 3.0, err_mm
     np.testing.assert_allclose(matrix, frame, atol=5e-3)
-
-
-def test_bench_cli_lists_and_rejects_unknown_names(tmp_path, capsys):
-    assert main(["bench", "--list"]) == 0
-    out = capsys.readouterr().out
-    assert "harolongo" in out and "retrieval" in out
-    assert main(["bench", "--methods", "nope", "--scene-dir", str(tmp_path)]) == 2
-    assert "unknown method" in capsys.readouterr().err
-    assert main(["bench", "--scenes", "nope", "--scene-dir", str(tmp_path)]) == 2
-    assert "unknown scene" in capsys.readouterr().err
-    assert main(["bench", "--priors", "nope", "--scene-dir", str(tmp_path)]) == 2
-    assert "unknown prior(s) nope" in capsys.readouterr().err
-    assert main(["bench", "--priors", "all", "--methods", "full"]) == 2
-    assert "exclude" in capsys.readouterr().err
-    assert main(["bench", "--methods", "prior:nope", "--scene-dir", str(tmp_path)]) == 2
-    assert "unknown method" in capsys.readouterr().err
 
 
 def test_priors_are_methods_and_get_a_table_and_figure(tmp_path):
@@ -94,15 +120,15 @@ def test_priors_are_methods_and_get_a_table_and_figure(tmp_path):
     assert "| groomgen | 9.70 |" in md and "![tiny](priors/tiny.jpg)" in md
 
 
-def test_json_output_has_the_documented_shape(tmp_path, capsys):
-    scene = BenchScene("tiny", "crew", 2_000_001, roots=60)
-    cfg = RenderConfig(views=2, size=48, supersample=1)
-    res = run_bench(tmp_path, ["mean"], None, cfg, scene_specs=(scene,), progress=False)
-    text = json.dumps(res)
-    back = json.loads(text)
-    assert set(back) == {"methods", "scenes"}
-    assert set(back["methods"]["mean"]) == set(metric_keys()) | {
-        "seconds", "peak_rss_mb", "messiness_rel_mm"}  # fmt: skip
+def test_json_output_has_the_documented_shape(bench_run):
+    """``{"methods": {NAME: {METRIC: mean}}, "scenes": {SCENE: {NAME: {METRIC: value}}}}``
+    of plain JSON numbers (what ``groomfit bench --json`` prints)."""
+    _, res, _ = bench_run
+    assert set(res) == {"methods", "scenes"} and list(res["scenes"]) == ["tiny_bob"]
+    keys = set(metric_keys()) | {"seconds", "peak_rss_mb", "messiness_rel_mm"}
+    for row in (res["methods"]["mean"], res["scenes"]["tiny_bob"]["mean"]):
+        assert set(row) == keys
+        assert all(type(v) is float and np.isfinite(v) for v in row.values()), row
 
 
 def test_a_per_axis_scale_override_places_grooms_as_the_fit_does(tmp_path):

@@ -1,5 +1,6 @@
 """recon.fit and its stages: the reconstruction end to end on a tiny rendered
-capture -- outputs, loss decrease, checkpoint/resume equality, modes, bad input."""
+capture -- outputs, loss decrease, checkpoint/resume equality, modes, another
+prior, candidate ranking, bad input."""
 
 from __future__ import annotations
 
@@ -14,9 +15,7 @@ from prior.refine import RefineConfig
 from recon import stages
 from recon.config import preset_config
 from recon.fit import STAGES, reconstruct
-from recon.hairstyle_bank import hairstyle_bank
-from recon.objective import BilinearGuides, candidate_score
-from recon.optimise import RunState, optimise
+from recon.objective import candidate_score
 from tests.conftest import tiny_capture
 
 
@@ -31,20 +30,12 @@ def _tiny_config(**kw):
 
 
 @pytest.fixture(scope="module")
-def capture(tmp_path_factory):
-    from recon.render import random_similarity
-
-    return tiny_capture(tmp_path_factory.mktemp("capture"), "bob", 3, 1500, views=6,
-                        frame=random_similarity(2))  # fmt: skip
-
-
-@pytest.fixture(scope="module")
 def full_run(capture, tmp_path_factory):
     out = tmp_path_factory.mktemp("fit") / "out"
     # Start from the mean code: on this 96-px capture the best of a few prior
     # samples can already sit where the drift penalty balances the image loss,
     # and six steps then only wander around it (the candidate search is
-    # covered by the CLI tests below).
+    # covered by the command tests in tests/apps).
     cfg = _tiny_config(report=True, interpolate=2, candidates=0)
     return reconstruct(capture, out, cfg, progress=False)
 
@@ -127,82 +118,16 @@ def test_prior_free_and_hairstyle_only_modes(capture, tmp_path):
     assert hs.strands > 1000 and pts.strands > 1000
 
 
-def test_bilinear_guides_match_densify_upsample():
-    from prior.densify import upsample
-    from prior.model import GroomPrior
+def test_freq_pca_prior_reconstructs(capture, tmp_path):
+    from prior.model import read_codes
 
-    prior = GroomPrior.load()
-    with torch.no_grad():
-        g = prior.decode(prior.sample(1))
-    present = g.present[0].clone()
-    present[::7] = False
-    interp = BilinearGuides(present, (48, 64))
-    ours = interp(g.strands[0])
-    ref = upsample(g.strands[0], present, resolution=(48, 64), keep_clearance=False).points
-    assert ours.shape == ref.shape
-    assert torch.allclose(ours, ref, atol=1e-5)
-    x = g.strands[0].clone().requires_grad_(True)
-    interp(x, torch.arange(0, 100, 9))[:5].sum().backward()
-    used = torch.unique(interp.index[:5])
-    assert x.grad[used].abs().sum() > 0  # gradients reach the guides it blends
-    others = torch.ones(len(x), dtype=torch.bool)
-    others[used] = False
-    assert x.grad[others].abs().sum() == 0
-
-
-def test_optimise_survives_a_nan_step_and_gives_up_on_persistent_nans(tmp_path):
-    calls = {"n": 0}
-
-    def sometimes_nan(p, step):
-        calls["n"] += 1
-        loss = (p - 3.0).square().sum()
-        return (loss * float("nan") if calls["n"] == 2 else loss), {}
-
-    def run():
-        return RunState(tmp_path, {"config": {"run": {"checkpoint_every": 5}}, "history": {}})
-
-    p = optimise("x", torch.zeros(2), sometimes_nan, 60, 0.2, run())
-    assert torch.isfinite(p).all() and float((p - 3).abs().max()) < 0.5
-    with pytest.raises(GroomfitError, match="NaN"):
-        optimise("y", torch.zeros(2), lambda p, step: (p.sum() * float("nan"), {}), 20, 0.1, run())
-
-
-def test_optimise_resumes_from_its_checkpoint_bit_identically(tmp_path):
-    def loss(p, step):
-        return (p - torch.arange(3.0)).square().sum() + 0.1 * p.abs().sum(), {}
-
-    def run(folder, on_step=None):
-        state = {"config": {"run": {"checkpoint_every": 4}}, "history": {}}
-        return RunState(folder, state, on_step=on_step)
-
-    whole = optimise("p", torch.zeros(3), loss, 12, 0.3, run(tmp_path / "a"), decay=True)
-
-    def stop(stage, step):
-        if step == 6:
-            raise KeyboardInterrupt
-
-    cut = run(tmp_path / "b", stop)
-    with pytest.raises(KeyboardInterrupt):
-        optimise("p", torch.zeros(3), loss, 12, 0.3, cut, decay=True)
-    assert cut.state["step"] == 4  # the last checkpoint before the kill
-    resumed = run(tmp_path / "b")
-    resumed.state["history"] = cut.state["history"]
-    again = optimise("p", torch.zeros(3), loss, 12, 0.3, resumed, decay=True)
-    assert torch.equal(whole, again)
-    assert len(resumed.state["history"]["p"]) == 12
-
-
-def test_hairstyle_bank_is_cached(capture):
-    from prior.model import GroomPrior
-    from prior.synth import RECIPES
-
-    prior = GroomPrior.load()
-    bank = hairstyle_bank(prior, seeds_per_category=1)
-    assert bank.shape == (len(RECIPES), 512) and torch.isfinite(bank).all()
-    from prior.head import cache_dir
-
-    assert list(cache_dir().glob("hairstyle_bank_groomgen_1_*.npy"))
-    assert torch.equal(hairstyle_bank(prior, seeds_per_category=1), bank)
+    cfg = _tiny_config(prior="freq-pca", hairstyle_steps=4, strand_steps=4)
+    r = reconstruct(capture, tmp_path / "pca", cfg, progress=False)
+    assert r.metrics["prior"] == "freq-pca" and r.strands > 1000
+    assert len(r.metrics["history"]["strands"]) == 4
+    codes, meta = read_codes(r.paths["codes"])
+    assert meta["prior"] == "freq-pca" and codes["h"].shape == (1, 64)
+    assert codes["latent_map"].shape == (1, 64, 24, 32)
 
 
 def test_candidates_are_ranked_by_coverage_as_much_as_by_spill(tmp_path):

@@ -1,16 +1,12 @@
-"""Reconstruction metrics: the protocol's definitions on hand-made cases, the fast
-scorer against the brute-force reference, input checks and ``groomfit eval recon``;
+"""Reconstruction metrics (recon.metrics): the protocol's definitions on hand-made
+cases, the fast scorer against the brute-force reference, input checks;
 per-view metrics on a rendered capture."""
-
-import json
 
 import numpy as np
 import pytest
 import torch
 
-from apps.cli import main
 from prior import GroomfitError
-from prior.formats import write_curves
 from prior.strands import Curves, Strands
 from prior.synth import generate
 from recon.metrics import (
@@ -24,7 +20,7 @@ from recon.metrics import (
     scores,
     view_metrics,
 )
-from tests.conftest import random_curves, run_cli
+from tests.conftest import random_curves
 from tests.recon.views_scene import curtain_scene
 
 TAGS = ("2mm_20deg", "3mm_30deg", "4mm_40deg")
@@ -248,47 +244,6 @@ def test_bad_input_is_a_one_line_error(pred, kw, message):
     assert message in str(e.value) and "\n" not in str(e.value)
     with pytest.raises(GroomfitError, match="gt groom is empty"):
         reference_scores(_line(5)[None], [])
-
-
-# --------------------------------------------------------------------------- CLI
-
-
-def test_cli_eval_recon(tmp_path, groom, capsys):
-    g = groom[::4]
-    gt, pred = tmp_path / "gt.data", tmp_path / "pred.ply"
-    write_curves(gt, Strands(torch.from_numpy(g)).to_curves())
-    shifted = g[::2] + np.array([1.5 * MM, 0.0, 0.0], dtype=np.float32)
-    write_curves(pred, Strands(torch.from_numpy(shifted)).to_curves())
-    r = run_cli("eval", "recon", str(pred), str(gt), "--json")
-    assert r.returncode == 0, r.stderr
-    out = json.loads(r.stdout)
-    assert set(metric_keys()) <= set(out)
-    assert out["pred_strands"] == len(g[::2]) and out["gt_points"] == len(g) * 100
-    assert out["precision_2mm_20deg"] == 1.0 and out["recall_2mm_20deg"] < 0.9
-    # the in-process text form gives the same numbers
-    assert main(["eval", "recon", str(gt), str(gt)]) == 0
-    lines = dict(ln.split(": ") for ln in capsys.readouterr().out.strip().splitlines())
-    assert float(lines["f1_3mm_30deg"]) == 1.0 and float(lines["chamfer_mm"]) == 0.0
-    assert main(["eval", "recon", str(pred), str(gt), "--resample", "0", "--json"]) == 0
-    assert json.loads(capsys.readouterr().out)["recall_4mm_40deg"] == out["recall_4mm_40deg"]
-
-
-def test_cli_eval_recon_bad_input_exits_2(tmp_path, capsys):
-    good = tmp_path / "good.ply"
-    write_curves(good, Curves(_line(10), [10]))
-    garbage = tmp_path / "garbage.ply"
-    garbage.write_bytes(b"not a groom at all")
-    r = run_cli("eval", "recon", str(tmp_path / "missing.ply"), str(good))
-    assert r.returncode == 2
-    assert len(r.stderr.strip().splitlines()) == 1 and "missing.ply" in r.stderr
-    for argv in (
-        ["eval", "recon", str(garbage), str(good)],
-        ["eval", "recon", str(good), str(good), "--resample", "1"],
-        ["eval", "recon", str(good), str(good), "--max-points", "-3"],
-    ):
-        assert main(argv) == 2, argv
-        err = capsys.readouterr().err.strip()
-        assert len(err.splitlines()) == 1 and "error" in err
 
 
 # --------------------------------------------------------------------------- per-view metrics

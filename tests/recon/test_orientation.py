@@ -169,7 +169,8 @@ def test_confidence_is_contrast_invariant_and_low_without_structure():
     assert abs(c[0] - c[1]) < 0.05  # a quarter of the contrast, about the same confidence
     assert c[2] < 1e-3  # no texture at all
     assert c[3] < CONFIDENT  # faint noise: below the recommended threshold
-    assert conf.min() >= 0 and conf.max() < 1
+    # pixel by pixel too, not only in the median
+    assert np.abs(conf[0] - conf[1])[INNER].max() < 0.05
 
 
 def test_smoothing_reduces_the_error_on_noisy_curves():

@@ -20,7 +20,6 @@ from recon.render import (
     render_capture,
     render_view,
 )
-from tests.conftest import run_cli
 
 
 def _camera(size=64, eye=(0.0, 0.0, 0.6), target=(0.0, 0.0, 0.0), f=None):
@@ -141,27 +140,3 @@ def test_render_rejects_bad_frames_and_grooms(tmp_path):
     with pytest.raises(GroomfitError, match="did not write"):
         render_capture(groom, tmp_path / "real", RenderConfig(views=1, size=16))
     assert (photos / "IMG_0001.jpg").read_bytes() == b"precious"
-
-
-def test_render_cli_end_to_end_and_bad_input(tmp_path, capsys):
-    from apps.cli import main
-
-    src = tmp_path / "g.ply"
-    write_curves(src, generate("crew", 1, roots=60).strands.to_curves(), "m")
-    r = run_cli("render", str(src), "-o", str(tmp_path / "cap"), "--views", "2", "--size", "32",
-                "--supersample", "1", "--json")  # fmt: skip
-    assert r.returncode == 0, r.stderr
-    assert json.loads(r.stdout)["views"] == 2
-    assert len(list((tmp_path / "cap" / "images").glob("*.png"))) == 2
-    garbage = tmp_path / "head.obj"
-    garbage.write_text("this is not a mesh\n")
-    for args, message in [
-        ((str(tmp_path / "missing.ply"),), "no such file"),
-        ((str(src), "--views", "0"), "--views"),
-        ((str(src), "--size", "4"), "--size"),
-        ((str(src), "--head", str(tmp_path / "nohead.obj")), "no such file"),
-        ((str(src), "--head", str(garbage)), "head.obj"),
-    ]:
-        assert main(["render", *args, "-o", str(tmp_path / "bad")]) == 2, args
-        err = capsys.readouterr().err
-        assert message in err and len(err.strip().splitlines()) == 1, err

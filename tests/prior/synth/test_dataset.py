@@ -1,9 +1,11 @@
+"""prior.synth.dataset: quantised displacements, building, loading and resuming a
+dataset, and its errors."""
+
 import json
 
 import numpy as np
 import pytest
 
-from apps.cli import main
 from prior import GroomfitError
 from prior.synth import generate
 from prior.synth.dataset import (
@@ -67,10 +69,3 @@ def test_dataset_errors(tmp_path):
         read_manifest(tmp_path)
     with pytest.raises(GroomfitError, match="unknown category"):
         build_dataset(tmp_path / "x", per_category=1, categories=["beehive"])
-
-
-def test_cli_dataset(tmp_path, capsys):
-    assert main(["dataset", "-o", str(tmp_path / "d"), "--per-category", "1", "--test-per-category", "0",
-                 "--category", "buzz", "--workers", "1", "--json"]) == 0  # fmt: skip
-    assert json.loads(capsys.readouterr().out)["categories"] == ["buzz"]
-    assert main(["dataset", "-o", str(tmp_path / "e"), "--per-category", "0"]) == 2

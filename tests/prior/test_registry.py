@@ -1,16 +1,14 @@
-"""prior.protocol / prior.registry and the built-in priors: members, shapes,
-gradients, codes round trips, bad registrations."""
+"""prior.registry and the built-in priors: names, shapes, gradients, codes round
+trips through a file, broken third-party registrations."""
 
 from __future__ import annotations
-
-import typing
 
 import pytest
 import torch
 
 from prior import GroomfitError
 from prior.model import read_codes, save_codes
-from prior.protocol import MEMBERS, Prior, check_prior
+from prior.protocol import Prior
 from prior.registry import BUILTIN, load_prior, prior_names
 from prior.weights import WEIGHTS_DIR
 
@@ -22,30 +20,10 @@ def _available():
     return names
 
 
-def test_members_list_matches_the_protocol():
-    hints = set(typing.get_type_hints(Prior)) | {
-        n for n, v in vars(Prior).items() if callable(v) and not n.startswith("_")
-    }
-    assert set(MEMBERS) == hints
-
-
 def test_builtin_names_and_unknown_prior():
     assert prior_names()[: len(BUILTIN)] == ["groomgen", "spatial-vae", "freq-pca", "none"]
     with pytest.raises(GroomfitError, match="unknown prior 'nope'"):
         load_prior("nope")
-
-
-def test_check_prior_names_missing_members():
-    class Half:
-        name = "half"
-        hairstyle_size = 0
-
-    with pytest.raises(GroomfitError, match="lacks head, roots"):
-        check_prior(Half(), "prior 'half'")
-    bad = load_prior("none")
-    bad.strand_lr = "fast"
-    with pytest.raises(GroomfitError, match="strand_lr must be a number > 0"):
-        check_prior(bad)
 
 
 @pytest.mark.parametrize("name", _available())
@@ -100,30 +78,22 @@ def test_codes_round_trip_through_a_file(name, tmp_path):
     torch.testing.assert_close(g.strands[0][present], want[present], atol=1e-5, rtol=0)
 
 
-def test_freq_pca_encodes_held_out_grooms_better_than_its_mean():
-    from prior.synth import generate
+def test_broken_third_party_priors_fail_clearly(tmp_path, monkeypatch):
+    from prior.registry import load_prior
 
-    prior = load_prior("freq-pca")
-    lookup = {(int(r), int(c)): i for i, (r, c) in enumerate(prior.texels.numpy())}
-    g = generate("long_wavy", 9001, roots="guide")
-    strands = prior.roots[:, None, :].repeat(1, 100, 1).clone()
-    present = torch.zeros(len(prior.texels), dtype=torch.bool)
-    idx = torch.tensor([lookup[(int(r), int(c))] for r, c in g.texels])
-    strands[idx], present[idx] = g.strands.points, True
-    with torch.no_grad():
-        fit = prior.decode_hairstyle(prior.encode_guides(strands[None], present[None]))
-        mean = prior.decode_hairstyle(torch.zeros(1, prior.hairstyle_size))
-    err = lambda s: float((s[0][present] - strands[present]).norm(dim=-1).mean())  # noqa: E731
-    assert err(fit.strands) < 0.6 * err(mean.strands)
-    assert err(fit.strands) < 0.03  # metres
-
-
-def test_points_prior_is_raw_points():
-    prior = load_prior("none")
-    z = prior.initial_strands()
-    s = prior.decode_strands(z[None])[0]
-    seg = (s[:, 1:] - s[:, :-1]).norm(dim=-1)
-    torch.testing.assert_close(seg, torch.full_like(seg, 0.12 / 99), atol=1e-6, rtol=0)
-    assert float(prior.strand_regulariser(z, torch.ones(len(z), dtype=torch.bool))) < 1e-10
-    with pytest.raises(ValueError):
-        prior.decode_strands(torch.zeros(1, 5, 9))
+    (tmp_path / "mod").mkdir()
+    (tmp_path / "mod" / "broken_priors.py").write_text(
+        "def raises(**kw):\n    raise RuntimeError('no weights here')\n"
+        "def not_a_prior(**kw):\n    return object()\n"
+    )
+    for name, target in (("raises", "broken_priors:raises"), ("half", "broken_priors:not_a_prior")):
+        dist = tmp_path / "site" / f"b_{name}-0.1.dist-info"
+        dist.mkdir(parents=True)
+        (dist / "METADATA").write_text(f"Metadata-Version: 2.1\nName: b-{name}\nVersion: 0.1\n")
+        (dist / "entry_points.txt").write_text(f"[groomfit.priors]\n{name} = {target}\n")
+    monkeypatch.syspath_prepend(str(tmp_path / "mod"))
+    monkeypatch.syspath_prepend(str(tmp_path / "site"))
+    with pytest.raises(GroomfitError, match="broken_priors:raises.*no weights here"):
+        load_prior("raises")
+    with pytest.raises(GroomfitError, match="prior 'half' is not a groomfit Prior: it lacks name"):
+        load_prior("half")

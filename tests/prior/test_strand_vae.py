@@ -102,3 +102,24 @@ def test_spatial_representation_round_trips_and_trains():
     assert float(loss.detach()) < 0.7 * first
     mu, _ = m.encode_strands(rel[:4])
     assert m.decode_strands(mu, torch.zeros(4, 3)).shape == (4, 100, 3)
+
+
+def test_local_weight_adds_the_segment_vector_loss():
+    torch.manual_seed(0)
+    cfg = StrandVAEConfig(hidden=16, local_weight=0.5)
+    model = StrandVAE(cfg)
+    t = torch.linspace(0, 1, 100)
+    strands = torch.stack([torch.stack([0.01 * torch.sin(6 * t + k), -0.2 * t, 0 * t], -1)
+                           for k in range(4)])  # fmt: skip
+    code = model.represent(strands)
+    code_hat, mu, logvar = model(code)
+    with_local = strand_vae_loss(cfg, code_hat, code, mu, logvar, model)
+    cfg.local_weight = 0.0
+    without = strand_vae_loss(cfg, code_hat, code, mu, logvar, model)
+    assert "local_mm" not in without and with_local["local_mm"] > 0
+    zero = torch.zeros(4, 3)
+    expected = (model.strands_of(code_hat, zero).diff(dim=1)
+                - model.strands_of(code, zero).diff(dim=1)).norm(dim=-1).mean() * 1000  # fmt: skip
+    torch.testing.assert_close(with_local["local_mm"], expected, rtol=1e-4, atol=1e-6)
+    torch.testing.assert_close(with_local["total"] - without["total"], 0.5 * expected,
+                               rtol=1e-4, atol=1e-5)  # fmt: skip

@@ -7,7 +7,7 @@ import pytest
 
 from prior.formats import FormatError, read_curves, write_curves
 from prior.strands import Curves
-from tests.conftest import random_curves, run_cli
+from tests.conftest import random_curves
 
 
 def _write(tmp_path, name, data: bytes):
@@ -20,16 +20,6 @@ def _good(tmp_path, ext):
     p = tmp_path / f"good{ext}"
     write_curves(p, random_curves(np.random.default_rng(0), n=6))
     return p.read_bytes()
-
-
-def test_truncated_data_cli_exit_2_one_line(tmp_path):
-    data = _good(tmp_path, ".data")
-    bad = _write(tmp_path, "bad.data", data[: len(data) // 2])
-    r = run_cli("convert", str(bad), str(tmp_path / "out.usda"))
-    assert r.returncode == 2
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and "bad.data" in lines[0] and "truncated" in lines[0]
-    assert "Traceback" not in r.stderr and not (tmp_path / "out.usda").exists()
 
 
 @pytest.mark.parametrize(

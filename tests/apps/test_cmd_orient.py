@@ -5,10 +5,11 @@ import json
 import numpy as np
 import pytest
 
-from apps.cli import main
 from prior.synth import generate
-from recon.orientation import load_orientation
+from recon.capture import load_capture
+from recon.orientation import CONFIDENT, load_orientation
 from recon.render import RenderConfig, render_capture
+from tests.apps.conftest import cli
 
 
 @pytest.fixture(scope="module")
@@ -21,12 +22,18 @@ def capture(tmp_path_factory):
 
 def test_orient_writes_maps_that_match_the_rendered_truth(capture, tmp_path, capsys):
     out = tmp_path / "orient"
-    assert main(["orient", str(capture), "-o", str(out), "--json"]) == 0
+    assert cli("orient", capture, "-o", out, "--json") == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["views"] == 2
     # straight hair: the Gabor estimate follows the rendered strands closely
     assert summary["gt_median_error_deg"] < 5.0, summary
-    assert 0.3 < summary["confident_fraction"] <= 1.0
+    # the confident fraction is that of the maps written, over the hair masks
+    fractions = []
+    for view in load_capture(capture).views:
+        conf = load_orientation(out, view.stem)[1]
+        fractions.append((view.mask & (conf >= CONFIDENT)).sum() / view.mask.sum())
+    assert summary["confident_fraction"] == pytest.approx(np.mean(fractions), abs=1e-12)
+    assert summary["confident_fraction"] > 0.3
     for stem in ("view_000", "view_001"):
         theta, conf = load_orientation(out, stem)
         assert theta.shape == conf.shape == (256, 256)
@@ -37,12 +44,11 @@ def test_orient_writes_maps_that_match_the_rendered_truth(capture, tmp_path, cap
 
 
 def test_orient_bad_input_is_one_line(tmp_path, capsys):
-    assert main(["orient", str(tmp_path / "missing"), "-o", str(tmp_path / "o")]) == 2
+    assert cli("orient", tmp_path / "missing", "-o", tmp_path / "o") == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "groomfit orient" in err
     (tmp_path / "cap" / "images").mkdir(parents=True)
-    assert main(["orient", str(tmp_path / "cap"), "-o", str(tmp_path / "o")]) == 2
+    assert cli("orient", tmp_path / "cap", "-o", tmp_path / "o") == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
-    assert main(["orient", str(tmp_path / "cap"), "-o", str(tmp_path / "o"),
-                 "--orientations", "1"]) == 2  # fmt: skip
+    assert cli("orient", tmp_path / "cap", "-o", tmp_path / "o", "--orientations", 1) == 2
     assert "n_orient" in capsys.readouterr().err

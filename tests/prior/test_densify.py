@@ -1,61 +1,14 @@
-"""Guide -> dense upsampling (prior.densify) and the ``groomfit densify`` CLI."""
-
-import json
+"""Guide -> dense upsampling (prior.densify): exact reproduction of constant fields,
+bilinear blending, baldness, learned weight maps, the clearance lift."""
 
 import numpy as np
 import pytest
 import torch
 
-from apps.cli import main
-from prior import GroomfitError
 from prior.densify import ROOT_OFFSET, combine, method_weights, upsample
-from prior.formats import read_curves, write_curves
-from prior.guide_grid import guide_map, neighbours
-from prior.head import DENSE_RES, GUIDE_RES
-from prior.strands import Strands
-
-
-@pytest.fixture(scope="module")
-def nb(head):
-    return neighbours(DENSE_RES, head)
-
-
-@pytest.fixture(scope="module")
-def guide_roots(head):
-    scalp = head.scalp(GUIDE_RES)
-    return (
-        torch.from_numpy(scalp.positions[scalp.mask]),
-        torch.from_numpy(scalp.normals[scalp.mask]),
-        np.argwhere(scalp.mask),
-    )
-
-
-def wavy(n_points: int = 100, length: float = 0.12, phase: float = 0.0) -> torch.Tensor:
-    """A ``(100, 3)`` root-relative wavy strand hanging down and back."""
-    s = torch.linspace(0, 1, n_points)
-    return torch.stack(
-        [0.01 * torch.sin(12 * s + phase), -length * s, -0.04 * s + 0.005 * torch.cos(9 * s)], -1
-    ) - torch.tensor([0.0, 0.0, 0.005])
-
-
-def wavy_at_root(shape: torch.Tensor) -> torch.Tensor:
-    return shape - shape[:1]
-
-
-def test_neighbours_cover_the_dense_scalp(nb, head):
-    scalp = head.scalp(DENSE_RES)
-    assert len(nb) == scalp.num_roots and 25000 < len(nb) < 26500
-    assert torch.allclose(nb.weights.sum(1), torch.ones(len(nb)), atol=1e-5)
-    assert ((nb.index >= 0) | (nb.weights == 0)).all()
-    assert (nb.index.max() < len(nb.guide_normals)) and (nb.distance <= 2**0.5 + 1e-5).all()
-    # the centre dense texel of each 9x9 block sits on its guide: weight 1, distance 0
-    centre = (nb.texels[:, 0] % 9 == 4) & (nb.texels[:, 1] % 9 == 4)
-    on = nb.weights[centre].max(1).values
-    assert (on > 1 - 1e-5).float().mean() > 0.95
-    assert (nb.distance[centre].min(1).values < 1e-5).all()
-    # maps <-> per-texel values
-    vals = torch.randn(2, len(nb), 3)
-    assert torch.equal(nb.gather(nb.scatter(vals)), vals)
+from prior.guide_grid import guide_map
+from prior.head import DENSE_RES
+from tests.prior.conftest import wavy, wavy_at_root
 
 
 def test_constant_field_is_reproduced_exactly_in_the_global_frame(nb, guide_roots):
@@ -145,31 +98,6 @@ def test_bald_guides_grow_no_dense_strands(nb, guide_roots):
     assert len(upsample(guides, torch.zeros(len(roots), dtype=torch.bool))) == 0
 
 
-def test_guides_from_a_file_land_on_their_texels(guide_roots, head):
-    roots, _, texels = guide_roots
-    shapes = torch.stack([wavy_at_root(wavy(phase=0.1 * i)) for i in range(len(roots))])
-    guides = roots[:, None] + shapes
-    order = torch.randperm(len(roots), generator=torch.Generator().manual_seed(0))
-    keep = order[: len(order) - 30]  # 30 guides missing -> not present
-    gm = guide_map(Strands(guides[keep]))
-    assert int(gm.present.sum()) == len(keep)
-    assert torch.equal(gm.strands[keep], guides[keep])
-    # texels given explicitly, as (row, col)
-    gm2 = guide_map(guides[keep], texels=torch.from_numpy(texels)[keep])
-    assert torch.equal(gm2.present, gm.present) and torch.equal(gm2.strands, gm.strands)
-    # the same dense groom either way
-    a = upsample(Strands(guides[keep]))
-    b = upsample(gm.strands, gm.present)
-    assert torch.equal(a.points, b.points)
-    # roots off the template scalp are refused with one line
-    with pytest.raises(GroomfitError, match="not on the template head's scalp"):
-        guide_map(Strands(guides + torch.tensor([0.0, 0.0, 0.05])))
-    with pytest.raises(GroomfitError, match="not on the template head's scalp"):
-        # on the head surface but on the face, below the hairline
-        face = torch.tensor([0.0, -0.05, 0.095])
-        guide_map(Strands(face + shapes[:5]))
-
-
 def test_combine_is_the_plug_in_point_for_a_learned_weight_map(nb, guide_roots):
     roots, _, _ = guide_roots
     g = torch.Generator().manual_seed(3)
@@ -224,83 +152,6 @@ def test_upsampling_a_synthetic_groom(head):
     assert penetration_permille(nearest) <= penetration_permille(bilinear)
 
 
-# --------------------------------------------------------------------------- CLI
-
-
-@pytest.fixture(scope="module")
-def guide_file(tmp_path_factory):
-    path = tmp_path_factory.mktemp("densify") / "bob.ply"
-    assert (
-        main(["synth", "--category", "bob", "--seed", "2", "--roots", "guide", "-o", str(path)])
-        == 0
-    )
-    return path
-
-
-def test_cli_densify_end_to_end(guide_file, tmp_path, capsys):
-    out = tmp_path / "dense.hair"
-    argv = ["densify", str(guide_file), "-o", str(out), "--method", "nearest", "--wisps", "20",
-            "--stickiness", "0.3", "--noise", "0.05", "--duplicates", "2", "--seed", "4",
-            "--units", "cm", "--json"]  # fmt: skip
-    assert main(argv) == 0
-    cap = capsys.readouterr()
-    summary = json.loads(cap.out)
-    assert summary["guides"] == 320 and 25000 < summary["dense_strands"] < 26500
-    assert summary["strands"] <= 2 * summary["dense_strands"]
-    assert summary["strands"] > 1.9 * summary["dense_strands"]
-    assert summary["penetration_permille_after"] == 0.0
-    for stage in ("upsample", "noise", "wisps", "duplicate", "penetration", "write", "total"):
-        assert summary["seconds"][stage] >= 0, stage
-    assert summary["config"]["wisps"] == 20 and summary["method"] == "nearest"
-    for stage in ("upsample", "noise", "wisps", "duplicate", "penetration", "write"):
-        assert any(line.startswith(stage) for line in cap.err.splitlines()), stage
-    curves = read_curves(out)
-    assert len(curves) == summary["strands"] and (curves.counts == 100).all()
-    # the file is in centimetres but reads back in metres, roots on the template scalp
-    guide_map(Strands.from_curves(curves))
-    # deterministic by seed
-    out2 = tmp_path / "dense2.hair"
-    assert main(argv[:3] + [str(out2)] + argv[4:]) == 0
-    assert out.read_bytes() == out2.read_bytes()
-    # the text summary
-    assert main(["densify", str(guide_file), "-o", str(out2), "--duplicates", "1",
-                 "--no-penetration", "--wisps", "0"]) == 0  # fmt: skip
-    text = capsys.readouterr().out
-    assert "strands from 320 guides" in text and "wrote" in text
-
-
-def test_cli_densify_bad_input_exits_2(guide_file, tmp_path, capsys):
-    off = tmp_path / "off.ply"
-    write_curves(off, read_curves(guide_file).transformed(offset=(0.0, 0.3, 0.0)))
-    out = str(tmp_path / "x.hair")
-    for argv in (
-        ["densify", str(off), "-o", out],
-        ["densify", str(tmp_path / "missing.ply"), "-o", out],
-        ["densify", str(guide_file), "-o", out, "--duplicates", "0"],
-        ["densify", str(guide_file), "-o", out, "--noise", "-1"],
-        ["densify", str(guide_file), "-o", out, "--wisps", "-3"],
-        ["densify", str(guide_file), "-o", str(tmp_path / "x.txt")],
-    ):
-        assert main(argv) == 2, argv
-        err = capsys.readouterr().err.strip().splitlines()
-        assert len(err) == 1 and "error" in err[0], (argv, err)
-    assert not (tmp_path / "x.hair").exists()
-
-
-def test_cli_sample_densify_writes_a_full_groom(tmp_path, capsys):
-    from prior.weights import WEIGHTS_DIR
-
-    if not (WEIGHTS_DIR / "hairstyle_vae.safetensors").exists():
-        pytest.skip("no shipped weights")
-    out = tmp_path / "s3.hair"
-    assert main(["sample", "--seed", "3", "--densify", "-o", str(out), "--json"]) == 0
-    summary = json.loads(capsys.readouterr().out)
-    assert 120_000 <= summary["strands"] <= 180_000
-    assert summary["seed"] == 3 and "decode" in summary["seconds"]
-    assert summary["penetration_permille_after"] == 0.0
-    assert len(read_curves(out)) == summary["strands"]
-
-
 def test_transported_copies_keep_their_guides_clearance(nb, head):
     """A bun's guides hug the scalp: copied a guide texel away they cut into the
     head unless each copy is lifted to its guide's height above the scalp."""
@@ -335,22 +186,6 @@ def test_transported_copies_keep_their_guides_clearance(nb, head):
     length = lambda x: (x[..., 1:, :] - x[..., :-1, :]).norm(dim=-1).sum(-1)  # noqa: E731
     change = (length(x1) / length(x0) - 1.0)[on]
     assert float(change.abs().mean()) < 0.02
-
-
-def test_cli_densify_no_lift(tmp_path, capsys):
-    guides = tmp_path / "bun.data"
-    assert main(["synth", "--category", "bun", "--seed", "1000001", "--roots", "guide",
-                 "-o", str(guides)]) == 0  # fmt: skip
-    quick = ["--method", "nearest", "--duplicates", "1", "--wisps", "0", "--noise", "0",
-             "--no-penetration", "--json", "-o", str(tmp_path / "d.ply")]  # fmt: skip
-    before = {}
-    for flags in ([], ["--no-lift"]):
-        capsys.readouterr()
-        assert main(["densify", str(guides), *quick, *flags]) == 0
-        summary = json.loads(capsys.readouterr().out)
-        assert summary["lift"] == (not flags)
-        before[bool(flags)] = summary["penetration_strand_permille_before"]
-    assert before[False] == 0.0 and before[True] > 20.0
 
 
 def test_unknown_frame_is_refused(guide_roots):

@@ -6,7 +6,7 @@ interpreter when it can import bpy. Without either the Blender tests skip
 (CI has no bpy). To run them::
 
     python3.11 -m venv /tmp/bpy-venv && /tmp/bpy-venv/bin/pip install 'bpy==4.2.0'
-    GROOMFIT_BPY_PYTHON=/tmp/bpy-venv/bin/python .venv/bin/python -m pytest tests/formats/test_blender_usd.py
+    GROOMFIT_BPY_PYTHON=/tmp/bpy-venv/bin/python .venv/bin/python -m pytest tests/prior/formats/test_blender_usd.py
 """
 
 from __future__ import annotations
@@ -22,9 +22,9 @@ import numpy as np
 import pytest
 
 from prior.formats import write_curves
-from tests.conftest import random_curves
+from tests.conftest import REPO, random_curves
 
-CHECK = Path(__file__).resolve().parents[2] / "benchmarks" / "check_blender.py"
+CHECK = REPO / "benchmarks" / "check_blender.py"
 
 
 def _bpy_python() -> str | None:

@@ -1,4 +1,5 @@
-"""Training runs end to end on a tiny dataset: resume, DDP, export, GroomPrior."""
+"""``groomfit train``: the strand-VAE, hairstyle-VAE and freq-PCA runs end to end
+on a tiny dataset (resume, DDP, export, GroomPrior), and the upsampler's."""
 
 import json
 import os
@@ -9,8 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-from apps.cli import main
 from prior.synth.dataset import build_dataset
+from tests.apps.conftest import cli
 
 
 @pytest.fixture(scope="module")
@@ -31,7 +32,7 @@ def _weights(run):
 
 def _train(data, out, steps: int, *extra: str) -> int:
     argv = ["train", "strand-vae", "--data", str(data), "-o", str(out), "--max-steps", str(steps)]
-    return main([*argv, *ARGS, *extra])
+    return cli(*argv, *ARGS, *extra)
 
 
 def test_resume_gives_the_same_weights_as_an_uninterrupted_run(tiny_data, tmp_path):
@@ -54,18 +55,16 @@ def test_run_folder_errors(tiny_data, tmp_path, capsys):
     assert _train(tiny_data, run, 2) == 2
     assert "--resume" in capsys.readouterr().err
     assert _train(tmp_path / "nope", tmp_path / "x", 2) == 2
-    assert (
-        main(["train", "hairstyle-vae", "--data", str(tiny_data), "-o", str(tmp_path / "h")]) == 2
-    )
+    assert cli("train", "hairstyle-vae", "--data", str(tiny_data), "-o", str(tmp_path / "h")) == 2
 
 
 def test_hairstyle_vae_trains_on_a_strand_vae_and_groomprior_loads_both(tiny_data, tmp_path):
     sv = tmp_path / "sv"
     assert _train(tiny_data, sv, 3) == 0
     hv = tmp_path / "hv"
-    assert main(["train", "hairstyle-vae", "--data", str(tiny_data), "-o", str(hv), "--strand-vae",
-                 str(sv / "model.safetensors"), "--channels", "16", "--batch", "4", "--max-steps", "3",
-                 "--eval-every", "3"]) == 0  # fmt: skip
+    assert cli("train", "hairstyle-vae", "--data", str(tiny_data), "-o", str(hv), "--strand-vae",
+               str(sv / "model.safetensors"), "--channels", "16", "--batch", "4", "--max-steps", "3",
+               "--eval-every", "3") == 0  # fmt: skip
     meta = json.loads((hv / "model.json").read_text())
     assert {"pos_err_mm", "loc_err_mm", "baldness_iou", "messiness_rel_mm"} <= set(meta["metrics"])
     weights = tmp_path / "weights"
@@ -89,9 +88,9 @@ def test_hairstyle_vae_trains_on_a_strand_vae_and_groomprior_loads_both(tiny_dat
         torch.testing.assert_close(mid, (h[:1] + h[1:]) / 2)
         torch.testing.assert_close(prior.arithmetic(h[:1], h[:1], h[1:]), h[1:])
     out = tmp_path / "s.usda"
-    assert main(["sample", "--seed", "1", "-o", str(out), "--weights", str(weights)]) == 0
-    assert main(["interpolate", "seed:1", str(out), "--steps", "3", "-o", str(tmp_path / "i"),
-                 "--weights", str(weights)]) == 0  # fmt: skip
+    assert cli("sample", "--seed", "1", "-o", str(out), "--weights", str(weights)) == 0
+    assert cli("interpolate", "seed:1", str(out), "--steps", "3", "-o", str(tmp_path / "i"),
+               "--weights", str(weights)) == 0  # fmt: skip
     assert len(list((tmp_path / "i").glob("step_*.usda"))) == 3
 
 
@@ -134,7 +133,6 @@ def test_torchrun_two_processes(tiny_data, tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     assert (run / "model.safetensors").exists()
     assert [row["step"] for row in json.loads((run / "log.json").read_text())] == [2, 4]
-    _ = np
 
 
 def test_spatial_strand_vae_and_freq_pca_train_on_the_same_data(tiny_data, tmp_path):
@@ -146,8 +144,8 @@ def test_spatial_strand_vae_and_freq_pca_train_on_the_same_data(tiny_data, tmp_p
     vae = load_strand_vae(sv / "model.safetensors")
     assert vae.cfg.representation == "spatial" and vae.code_std.shape == (297,)
     run = tmp_path / "pca"
-    assert main(["train", "freq-pca", "--data", str(tiny_data), "-o", str(run), "--components",
-                 "8", "--hairstyle-components", "4", "--json"]) == 0  # fmt: skip
+    assert cli("train", "freq-pca", "--data", str(tiny_data), "-o", str(run), "--components",
+               "8", "--hairstyle-components", "4", "--json") == 0  # fmt: skip
     meta = json.loads((run / "model.json").read_text())
     assert meta["network"] == "freq-pca" and meta["config"]["components"] == 8
     for key in ("strand_pos_err_mm", "hairstyle_pos_err_mm", "baldness_iou", "messiness_rel_mm",
@@ -158,8 +156,8 @@ def test_spatial_strand_vae_and_freq_pca_train_on_the_same_data(tiny_data, tmp_p
     with torch.no_grad():
         g = prior.decode_hairstyle(prior.hairstyle_candidates(0, 2))
     assert g.strands.shape == (2, len(prior.texels), 100, 3) and torch.isfinite(g.strands).all()
-    assert main(["train", "freq-pca", "--data", str(tiny_data), "-o", str(tmp_path / "b"),
-                 "--components", "0"]) == 2  # fmt: skip
+    assert cli("train", "freq-pca", "--data", str(tiny_data), "-o", str(tmp_path / "b"),
+               "--components", "0") == 2  # fmt: skip
     from prior import GroomfitError
 
     with pytest.raises(GroomfitError, match="not a 'freq-pca'"):
@@ -188,24 +186,35 @@ def test_fixed_decay_drops_the_rate_at_its_steps_and_resumes_only_with_them(tiny
         assert _train(tiny_data, tmp_path / "bad", 4, *bad) == 2
 
 
-def test_local_weight_adds_the_segment_vector_loss(tiny_data, tmp_path):
-    from prior.strand_vae import StrandVAE, StrandVAEConfig, strand_vae_loss
+def test_upsampler_trains_resumes_and_its_weights_load(tmp_path):
+    from prior.head import DENSE_RES
+    from prior.synth import generate
+    from prior.upsampler import Upsampler
 
-    torch.manual_seed(0)
-    cfg = StrandVAEConfig(hidden=16, local_weight=0.5)
-    model = StrandVAE(cfg)
-    t = torch.linspace(0, 1, 100)
-    strands = torch.stack([torch.stack([0.01 * torch.sin(6 * t + k), -0.2 * t, 0 * t], -1)
-                           for k in range(4)])  # fmt: skip
-    code = model.represent(strands)
-    code_hat, mu, logvar = model(code)
-    with_local = strand_vae_loss(cfg, code_hat, code, mu, logvar, model)
-    cfg.local_weight = 0.0
-    without = strand_vae_loss(cfg, code_hat, code, mu, logvar, model)
-    assert "local_mm" not in without and with_local["local_mm"] > 0
-    zero = torch.zeros(4, 3)
-    expected = (model.strands_of(code_hat, zero).diff(dim=1)
-                - model.strands_of(code, zero).diff(dim=1)).norm(dim=-1).mean() * 1000  # fmt: skip
-    torch.testing.assert_close(with_local["local_mm"], expected, rtol=1e-4, atol=1e-6)
-    torch.testing.assert_close(with_local["total"] - without["total"], 0.5 * expected,
-                               rtol=1e-4, atol=1e-5)  # fmt: skip
+    run = tmp_path / "up"
+    args = ["train", "upsampler", "-o", run, "--categories", "buzz", "--grooms-per-category", 1,
+            "--width", 4, "--kernel", 3, "--crop", 16, 24, "--batch", 2, "--eval-every", 2,
+            "--threads", 1]  # fmt: skip
+    assert cli(*args, "--max-steps", 2) == 0
+    assert cli(*args, "--max-steps", 2) == 2  # the run exists: --resume or a new -o
+    assert cli(*args, "--max-steps", 4, "--resume") == 0
+    assert sorted(p.name for p in (run / "pairs").iterdir()) == [
+        "test-buzz-1000000.npz", "train-buzz-0.npz"]  # fmt: skip
+    meta = json.loads((run / "model.json").read_text())
+    assert meta["steps"] == 4 and meta["config"]["width"] == 4
+    assert {"texel_err_mm", "upsampler_penetration_permille", "bilinear_penetration_permille",
+            "nn_penetration_permille"} <= set(meta["metrics"])  # fmt: skip
+    up = Upsampler.load(run / "model.safetensors")
+    groom = generate("centre_part", 1_000_000, roots="guide")
+    w = up.weight_map(groom.strands, texels=groom.texels)
+    assert w.shape == (5, *DENSE_RES) and torch.isfinite(w).all()
+
+
+def test_upsampler_training_refuses_bad_arguments(tmp_path):
+    base = ["train", "upsampler", "-o", tmp_path / "x"]
+    assert cli(*base, "--data", tmp_path) == 2
+    assert cli(*base, "--categories", "nonsense") == 2
+    assert cli(*base, "--gan-weight", 0, "--rec-weight", 0) == 2
+    assert cli(*base, "--pen-weight", -1) == 2
+    assert cli("train", "strand-vae", "-o", tmp_path / "y") == 2  # needs --data
+    assert not (tmp_path / "x").exists()

@@ -1,7 +1,11 @@
+"""prior.synth recipes: 24+ categories, valid seeded guide and dense grooms, no vertex
+inside the head, baldness, parameters, and the curl radii and lengths of their styles."""
+
 import numpy as np
 import pytest
 
 from prior import GroomfitError
+from prior.groom_stats import curl_radii, strand_lengths
 from prior.head import DENSE_RES, GUIDE_RES
 from prior.synth import RECIPES, generate, style_for
 
@@ -90,3 +94,28 @@ def test_param_overrides_and_errors(head):
         generate("beehive", 0, head=head)
     with pytest.raises(GroomfitError, match="roots must be"):
         generate("bob", 0, roots="some", head=head)
+
+
+@pytest.mark.parametrize("category", ["long_curly", "afro", "coily_short", "short_curly"])
+def test_curly_categories_have_3_to_15_mm_curls(category, head):
+    for seed in (0, 1):
+        g = generate(category, seed, roots=400, head=head)
+        r = np.median(curl_radii(g.strands.points.numpy())) * 1000
+        assert 3.0 <= r <= 15.0, f"{category} seed {seed}: {r:.1f} mm"
+
+
+@pytest.mark.parametrize("category", ["long_straight", "long_wavy", "long_curly"])
+def test_long_categories_reach_40_cm(category, head):
+    g = generate(category, 0, roots=400, head=head)
+    assert strand_lengths(g.strands.points.numpy()).max() >= 0.40
+
+
+def test_shoulder_wavy_has_the_real_harolongo_grooms_waves(head):
+    # harolongo.data: median length 23.4 cm, curl radius 3.9 mm, 4 turns per strand
+    for seed in (0, 1):
+        pts = generate("shoulder_wavy", seed, roots=400, head=head).strands.points.numpy()
+        length = np.median(strand_lengths(pts))
+        r = np.median(curl_radii(pts)) * 1000
+        assert 0.19 <= length <= 0.32 and 2.5 <= r <= 5.5, (
+            f"seed {seed}: {length:.3f} m, {r:.1f} mm"
+        )

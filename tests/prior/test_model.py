@@ -1,0 +1,42 @@
+"""prior.model.GroomPrior with the shipped weights: samples are grooms on the
+head, and out_of_head bends the guides that cut into it."""
+
+import numpy as np
+import pytest
+import torch
+
+from prior.weights import WEIGHTS_DIR
+
+pytestmark = pytest.mark.skipif(
+    not (WEIGHTS_DIR / "hairstyle_vae.safetensors").exists(), reason="no shipped weights yet"
+)
+
+
+def test_samples_are_grooms_on_the_head(head):
+    from prior.model import GroomPrior
+
+    prior = GroomPrior.load()
+    with torch.no_grad():
+        g = prior.decode(prior.sample(seed=0, count=4))
+    pts = g.strands[g.present].numpy()
+    assert len(pts) > 100 and np.isfinite(pts).all()
+    lengths = np.linalg.norm(np.diff(pts, axis=1), axis=-1).sum(1)
+    assert 0.003 < np.median(lengths) < 1.5
+    inside = head.mesh.contains(pts.reshape(-1, 3)[::7])
+    assert inside.mean() < 0.05
+
+
+def test_out_of_head_bends_guides_and_keeps_roots_and_segments(head):
+    from prior.model import GroomPrior
+
+    prior = GroomPrior.load()
+    with torch.no_grad():
+        raw = prior.decode(prior.sample(seed=3))  # seed 3 grazes the head with many guides
+    fixed, report = raw.out_of_head(prior.head)
+    on = raw.present[0]
+    assert report["bent"] > 20 and torch.equal(fixed.present, raw.present)
+    assert torch.equal(fixed.strands[0, :, 0], raw.strands[0, :, 0])  # roots stay
+    seg = lambda s: (s[:, 1:] - s[:, :-1]).norm(dim=-1)  # noqa: E731
+    assert torch.allclose(seg(fixed.strands[0][on]), seg(raw.strands[0][on]), atol=1e-6)
+    inside = lambda s: head.mesh.contains(s[0][on][:, 1:].reshape(-1, 3).numpy()).mean()  # noqa: E731
+    assert inside(raw.strands) > 0.05 and inside(fixed.strands) < 0.01
