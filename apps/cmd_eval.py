@@ -46,7 +46,7 @@ def add_parser(sub) -> None:
         help="precision/recall/F1 and Chamfer of a groom against ground truth",
         description="Point-wise precision, recall and F1 at (2 mm, 20 deg), (3 mm, 30 deg) and "
         "(4 mm, 40 deg) and the Chamfer distance (mm) of PRED against GT (the Neural Haircut "
-        "protocol; definitions in recon/metrics.py). Both files are read in metres and must be "
+        "protocol; definitions in recon/metrics/points.py). Both files are read in metres and must be "
         "in the same frame; points are matched to any nearby point, never by strand.",
     )
     r.add_argument("pred", type=Path, help="reconstructed groom (any readable format)")
