@@ -1,4 +1,5 @@
-"""Bad files fail with one line that names the file and the problem."""
+"""Bad files fail with one line that names the file and the problem; unusual but
+valid ones still read."""
 
 import struct
 
@@ -120,3 +121,32 @@ def test_hair_rejects_too_long_strands(tmp_path):
     c = Curves(np.zeros((70000, 3)), [70000])
     with pytest.raises(FormatError, match="at most 65536"):
         write_curves(tmp_path / "long.hair", c)
+
+
+def test_usd_centimetres_still_read(tmp_path):
+    good = tmp_path / "good.usda"
+    write_curves(good, random_curves(np.random.default_rng(0), n=3))
+    usda = good.read_text()
+    assert "metersPerUnit = 1\n" in usda
+    cm = usda.replace("metersPerUnit = 1\n", "metersPerUnit = 0.01\n").encode()
+    np.testing.assert_array_equal(
+        read_curves(_write(tmp_path, "cm.usda", cm)).points,
+        read_curves(good).transformed(0.01).points,
+    )
+
+
+def test_ply_ascii_uchar_in_range_reads(tmp_path):
+    text = (
+        "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+        "property float z\nelement strand 1\nproperty uchar vertex_count\nend_header\n"
+        "0 0 0\n1 1 1\n2 2 2\n3\n"
+    )
+    assert read_curves(_write(tmp_path, "c.ply", text.encode()), "m").counts.tolist() == [3]
+
+
+def test_binary_ply_property_less_element_is_skipped(tmp_path):
+    p = tmp_path / "g.ply"
+    c = random_curves(np.random.default_rng(3), n=4)
+    write_curves(p, c)
+    data = p.read_bytes().replace(b"end_header\n", b"element face 9\nend_header\n", 1)
+    np.testing.assert_array_equal(read_curves(_write(tmp_path, "f.ply", data)).points, c.points)

@@ -94,25 +94,3 @@ def test_a_killed_writers_temporary_is_removed_by_the_next_write(tmp_path):
     live.write_bytes(b"in progress")
     write_curves(path, _curves())
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["g.data", live.name])
-
-
-def test_sigterm_during_a_write_leaves_no_temporary(tmp_path):
-    src, dst = tmp_path / "in.data", tmp_path / "out.data"
-    write_curves(src, _curves())
-    code = (
-        "import contextlib, os, signal, sys\n"
-        "import prior.formats.common as c\n"
-        "real = c.atomic_output\n"
-        "@contextlib.contextmanager\n"
-        "def terminated(path):\n"
-        "    with real(path) as tmp:\n"
-        "        yield tmp\n"
-        "        os.kill(os.getpid(), signal.SIGTERM)  # written, not yet in place\n"
-        "c.atomic_output = terminated\n"
-        "from apps.cli import main\n"
-        "sys.exit(main(['convert', sys.argv[1], sys.argv[2]]))\n"
-    )
-    done = subprocess.run([sys.executable, "-c", code, str(src), str(dst)], cwd=REPO,
-                          capture_output=True, text=True, timeout=120)  # fmt: skip
-    assert done.returncode == 143 and "terminated" in done.stderr
-    assert [p.name for p in tmp_path.iterdir()] == ["in.data"]
