@@ -182,7 +182,7 @@ def line_points(index: int, views: list[LineViews], *, stride: int, offsets: np.
     kinv = torch.as_tensor(np.linalg.inv(cam.K), dtype=torch.float32)
     rot = torch.as_tensor(cam.R, dtype=torch.float32)
     centre = torch.as_tensor(cam.center, dtype=torch.float32)
-    tau_margin = 0.003
+    head_margin = 0.003  # metres: a point this close behind the head still counts as seen
     out: list[list[torch.Tensor]] = [[], [], [], []]
     for s in range(0, len(rows), chunk):
         r, c = torch.from_numpy(rows[s : s + chunk]), torch.from_numpy(cols[s : s + chunk])
@@ -193,7 +193,7 @@ def line_points(index: int, views: list[LineViews], *, stride: int, offsets: np.
         th = torch.from_numpy(src.theta[rows[s : s + chunk], cols[s : s + chunk]])
         n0 = plane_normals(cam, uv, th)[:, None].expand(-1, len(offs), -1)
         w0 = torch.from_numpy(src.conf[rows[s : s + chunk], cols[s : s + chunk]])
-        obs = [_observe(pts, v, slack, tau_margin) for v in others]
+        obs = [_observe(pts, v, slack, head_margin) for v in others]
         normals = torch.stack([n0, *[o[0] for o in obs]], -2)  # (P, K, V, 3)
         weights = torch.stack([w0[:, None].expand(-1, len(offs)), *[o[1] for o in obs]], -1)
         score, _ = support(normals, weights, max_angle_deg)
