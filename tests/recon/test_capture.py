@@ -17,6 +17,7 @@ from recon.camera import from_pycolmap
 from recon.capture import load_capture
 from recon.distortion import project
 from recon.masks import auto_hair_mask
+from tests.conftest import tiny_capture
 
 W, H = 64, 48
 
@@ -522,3 +523,43 @@ def test_undistort_false_keeps_an_eucm_camera_and_projects_like_colmap(tmp_path)
     np.testing.assert_allclose(uv.numpy(), want, atol=0.01)
     cap = load_capture(root)  # undistorting works for every pycolmap model
     assert cap.views[0].camera.model == "PINHOLE"
+
+
+def _text_model_capture(folder):
+    """A tiny capture whose COLMAP model is written as text by pycolmap."""
+    import os
+
+    cap = tiny_capture(folder, "bob", 3, 500, views=3)
+    import pycolmap  # after the render: cv2 writes the PNGs first
+
+    model = next((cap / "sparse").rglob("cameras.*")).parent
+    rec = pycolmap.Reconstruction(str(model))
+    for f in os.listdir(model):
+        os.remove(model / f)
+    rec.write_text(str(model))
+    return cap, model
+
+
+def test_a_bad_colmap_text_model_names_the_camera_or_image(tmp_path):
+    cap, model = _text_model_capture(tmp_path / "cap")
+    assert len(load_capture(cap).views) == 3  # the text model as pycolmap writes it
+    cameras, images = (model / "cameras.txt").read_text(), (model / "images.txt").read_text()
+    (model / "cameras.txt").write_text(cameras.replace(" PINHOLE ", " PINHOLY ", 1))
+    with pytest.raises(
+        GroomfitError, match=r"cameras.txt: camera 1: unknown camera model 'PINHOLY'"
+    ):
+        load_capture(cap)
+    (model / "cameras.txt").write_text(cameras.replace(" PINHOLE ", " OPENCV ", 1))
+    with pytest.raises(GroomfitError, match="camera 1: OPENCV takes 8 parameters, not 4"):
+        load_capture(cap)
+    (model / "cameras.txt").write_text(cameras)
+    lines = images.split("\n")
+    first = next(i for i, ln in enumerate(lines) if ln and not ln.startswith("#"))
+    fields = lines[first].split()
+    fields[5] = "nan"
+    lines[first] = " ".join(fields)
+    (model / "images.txt").write_text("\n".join(lines))
+    with pytest.raises(
+        GroomfitError, match=rf"images.txt: image {fields[0]} \({fields[9]}\): its pose"
+    ):
+        load_capture(cap)
