@@ -29,7 +29,9 @@ def test_orient_writes_maps_that_match_the_rendered_truth(capture, tmp_path, cap
     assert summary["gt_median_error_deg"] < 5.0, summary
     # the confident fraction is that of the maps written, over the hair masks
     fractions = []
-    for view in load_capture(capture).views:
+    with pytest.warns(UserWarning, match="2 view"):  # few views: the fit would be warned
+        views = load_capture(capture).views
+    for view in views:
         conf = load_orientation(out, view.stem)[1]
         fractions.append((view.mask & (conf >= CONFIDENT)).sum() / view.mask.sum())
     assert summary["confident_fraction"] == pytest.approx(np.mean(fractions), abs=1e-12)
