@@ -22,7 +22,7 @@ Scalp mask
     above and behind the ears, nape). The mask is fixed; a hairstyle's
     baldness map is separate.
 
-Sizes (measured by ``tests/test_head.py``): breadth ~0.155 m, length ~0.195
+Sizes (measured by ``tests/prior/test_head.py``): breadth ~0.155 m, length ~0.195
 m above the ears, vertex to chin ~0.23 m; about 310 guide texels at 24 x 32
 and 25K at 216 x 288.
 """
