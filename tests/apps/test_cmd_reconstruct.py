@@ -108,19 +108,18 @@ def test_cli_reconstruct_never_removes_what_it_did_not_write(capture, tmp_path, 
     assert cli("reconstruct", capture, "-o", p, "--overwrite", *FAST) == 2
     assert "checkpoints exists and is not a groomfit run" in capsys.readouterr().err
     assert (p / "checkpoints" / "model.pt").read_text() == "precious"
-    q = tmp_path / "Q"  # a folder with a file of the user's: written into only when asked
+    q = tmp_path / "Q"  # a folder with files of the user's: written into only when asked
     q.mkdir()
     (q / "notes.txt").write_text("mine")
-    with_report = [f for f in FAST if f != "--no-report"]
-    assert cli("reconstruct", capture, "-o", q, "--overwrite", "--quiet", *with_report) == 0
-    assert (q / "report.html").is_file()
+    (q / "report.html").write_text("my report")  # named like an output this run does not write
     assert cli("reconstruct", capture, "-o", q, "--overwrite", "--quiet", *FAST) == 0
     capsys.readouterr()
-    assert not (q / "report.html").exists() and not (q / "report").exists()  # the old run's
-    assert (q / "notes.txt").read_text() == "mine"
-    written = {n for n in OUTPUTS if (q / n).exists()}
+    written = {n for n in OUTPUTS if (q / n).exists()} - {"report.html"}
     listed = set(RunFolder(q).listed())
     assert written <= listed and not listed & {"report.html", "report", "demo.json"}
+    RunFolder(q).clear()  # what the next fresh start does first
+    assert sorted(p.name for p in q.iterdir()) == ["groomfit-run.json", "notes.txt", "report.html"]
+    assert (q / "report.html").read_text() == "my report"
 
 
 def test_cli_reconstruct_warns_of_a_full_mask_and_few_views(tmp_path, capsys):
