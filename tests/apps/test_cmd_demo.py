@@ -27,9 +27,9 @@ def test_cli_demo_reconstructs_and_scores_in_the_head_frame(capture, tmp_path, c
         c = read_curves(path)
         pts = np.asarray(resample_polylines(c.points, c.counts, 100)[0], dtype=np.float64)
         grooms.append(truth.to_template(pts))
-    expect = scores(*grooms)  # exact: the tiny grooms have fewer points than the estimate draws
-    for key in ("f1_3mm_30deg", "chamfer_mm"):
-        assert abs(s["scores"][key] - expect[key]) < 0.02 * max(1.0, expect[key]), key
+    # the same seeded estimate (the groom has more points than it draws), rounded as reported
+    expect = scores(*grooms, max_points=s["score_points"])
+    assert s["scores"] == {k: round(v, 4) for k, v in expect.items()}
     assert json.loads((out / "demo.json").read_text())["scores"] == s["scores"]
     # running the demo again simply redoes it
     assert cli("demo", "--capture", capture, "-o", out, "--json", *FAST) == 0
