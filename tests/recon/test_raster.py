@@ -5,27 +5,14 @@ import numpy as np
 import torch
 import trimesh
 
-from recon.camera import Camera, look_at
 from recon.raster import rasterize_triangles, splat_polylines
-
-
-def _camera(size=64, eye=(0.0, 0.0, 0.6), target=(0.0, 0.0, 0.0)):
-    R, t = look_at(eye, target)
-    f = size * 1.2
-    K = [[f, 0, (size - 1) / 2], [0, f, (size - 1) / 2], [0, 0, 1]]
-    return Camera("v.png", K, R, t, size, size)
-
-
-def _project(points, cam):
-    cam_pts = points @ cam.R.T + cam.t
-    uv = cam_pts[:, :2] / cam_pts[:, 2:] @ cam.K[:2, :2].T + cam.K[:2, 2]
-    return np.concatenate([uv, cam_pts[:, 2:]], 1)
+from tests.recon.views_scene import front_camera, pinhole_project
 
 
 def test_rasterizer_matches_brute_force():
     mesh = trimesh.creation.icosphere(subdivisions=2, radius=0.1)
-    cam = _camera(40, eye=(0.1, 0.2, 0.5))
-    uvz = _project(mesh.vertices, cam)
+    cam = front_camera(40, eye=(0.1, 0.2, 0.5))
+    uvz = pinhole_project(mesh.vertices, cam)
     for cull in (False, True):
         depth, face, bary = rasterize_triangles(
             torch.from_numpy(uvz), torch.from_numpy(mesh.faces), 40, 40, cull_backfaces=cull

@@ -12,7 +12,6 @@ from prior import GroomfitError
 from prior.formats import read_curves, write_curves
 from prior.strands import Curves
 from prior.synth import generate
-from recon.camera import Camera, look_at
 from recon.render import (
     RenderConfig,
     make_scene,
@@ -20,19 +19,7 @@ from recon.render import (
     render_capture,
     render_view,
 )
-
-
-def _camera(size=64, eye=(0.0, 0.0, 0.6), target=(0.0, 0.0, 0.0), f=None):
-    R, t = look_at(eye, target)
-    f = f or size * 1.2
-    K = [[f, 0, (size - 1) / 2], [0, f, (size - 1) / 2], [0, 0, 1]]
-    return Camera("v.png", K, R, t, size, size)
-
-
-def _project(points, cam):
-    cam_pts = points @ cam.R.T + cam.t
-    uv = cam_pts[:, :2] / cam_pts[:, 2:] @ cam.K[:2, :2].T + cam.K[:2, 2]
-    return np.concatenate([uv, cam_pts[:, 2:]], 1)
+from tests.recon.views_scene import front_camera, pinhole_project
 
 
 def _plane_strands(angle: float, n: int = 200, z: float = 0.15) -> Curves:
@@ -53,7 +40,7 @@ def test_ground_truth_orientation_is_the_projected_strand_direction(angle_deg):
 
     strands = Strands.from_curves(_plane_strands(a)).points
     scene = make_scene(strands, head, RenderConfig(supersample=2))
-    view = render_view(scene, _camera(96))
+    view = render_view(scene, front_camera(96))
     # world +y is image up, so the image angle is atan2(-sin a, cos a) mod pi
     want = np.mod(np.arctan2(-np.sin(a), np.cos(a)), np.pi)
     got = view.orient[np.isfinite(view.orient)]
@@ -73,7 +60,7 @@ def test_head_hides_hair_behind_it_and_hair_hides_the_head():
 
     behind = Strands.from_curves(_plane_strands(0.3, z=-0.12)).points
     front = Strands.from_curves(_plane_strands(0.3, z=0.12)).points
-    cam = _camera(64)
+    cam = front_camera(64)
     hidden = render_view(make_scene(behind * 0.5, head), cam)  # small enough to hide
     assert hidden.mask.sum() == 0 and np.isnan(hidden.orient).all()
     shown = render_view(make_scene(front, head), cam)
@@ -113,7 +100,7 @@ def test_render_capture_writes_a_capture_colmap_reads(tmp_path):
     image = next(iter(rec.images.values()))
     cam = next(c for c in cams if c.name == image.name)
     mask = cv2.imread(str(cap / "masks" / f"{cam.stem}.png"), cv2.IMREAD_GRAYSCALE) > 127
-    uv = _project(gt.points.astype(np.float64), cam)[:, :2].round().astype(int)
+    uv = pinhole_project(gt.points.astype(np.float64), cam)[:, :2].round().astype(int)
     ok = (uv >= 0).all(1) & (uv < 48).all(1)
     assert mask[uv[ok, 1], uv[ok, 0]].mean() > 0.5
     # same settings, same bytes

@@ -18,6 +18,19 @@ def camera(size=64, f=80.0, eye=(0.0, 0.0, 1.0), target=(0.0, 0.0, 0.0), model="
     return Camera("cam.png", K, R, t, size, size, model, dist)
 
 
+def front_camera(size=64, eye=(0.0, 0.0, 0.6), target=(0.0, 0.0, 0.0), f=None):
+    """A pinhole camera ``size`` px square, focal ``1.2 size`` unless given."""
+    return camera(size, f or size * 1.2, eye, target)
+
+
+def pinhole_project(points, cam):
+    """``(N, 3)`` -> ``(N, 3)`` pixel u, v and depth: the plain pinhole formula,
+    the reference the renderer's and rasteriser's projections are tested against."""
+    cam_pts = points @ cam.R.T + cam.t
+    uv = cam_pts[:, :2] / cam_pts[:, 2:] @ cam.K[:2, :2].T + cam.K[:2, 2]
+    return np.concatenate([uv, cam_pts[:, 2:]], 1)
+
+
 def identity_camera(h=49, w=65, f=50.0):
     """Camera frame = world frame: world +x is image right, +y image down; the
     principal point (32, 24) is a pixel centre."""
