@@ -186,17 +186,27 @@ def test_fixed_decay_drops_the_rate_at_its_steps_and_resumes_only_with_them(tiny
         assert _train(tiny_data, tmp_path / "bad", 4, *bad) == 2
 
 
-def test_upsampler_trains_resumes_and_its_weights_load(tmp_path):
+def test_upsampler_trains_resumes_and_its_weights_load(tmp_path, monkeypatch):
+    import prior.evaluate as ev
     from prior.head import DENSE_RES
     from prior.synth import generate
     from prior.upsampler import Upsampler
 
+    # the held-out penetration (3 upsamplings of each test groom) is most of a run's
+    # time: the first run records a stand-in, the resumed one the real thing on one groom
+    real = ev.upsampler_penetration
+    zero = {f"{m}_strand": 0.0 for m in ("nearest", "bilinear", "neural")}
+    monkeypatch.setattr(ev, "upsampler_penetration",
+                        lambda model, **kw: {"rows": [], "mean": zero, "grooms": 0})  # fmt: skip
     run = tmp_path / "up"
     args = ["train", "upsampler", "-o", run, "--categories", "buzz", "--grooms-per-category", 1,
             "--width", 4, "--kernel", 3, "--crop", 16, 24, "--batch", 2, "--eval-every", 2,
             "--threads", 1]  # fmt: skip
     assert cli(*args, "--max-steps", 2) == 0
+    assert json.loads((run / "model.json").read_text())["metrics"]["penetration_grooms"] == 0
     assert cli(*args, "--max-steps", 2) == 2  # the run exists: --resume or a new -o
+    monkeypatch.setattr(ev, "upsampler_penetration",
+                        lambda model, **kw: real(model, per_category=1, **kw))  # fmt: skip
     assert cli(*args, "--max-steps", 4, "--resume") == 0
     assert sorted(p.name for p in (run / "pairs").iterdir()) == [
         "test-buzz-1000000.npz", "train-buzz-0.npz"]  # fmt: skip
@@ -204,6 +214,7 @@ def test_upsampler_trains_resumes_and_its_weights_load(tmp_path):
     assert meta["steps"] == 4 and meta["config"]["width"] == 4
     assert {"texel_err_mm", "upsampler_penetration_permille", "bilinear_penetration_permille",
             "nn_penetration_permille"} <= set(meta["metrics"])  # fmt: skip
+    assert meta["metrics"]["penetration_grooms"] == 1  # the resumed run's own evaluation
     up = Upsampler.load(run / "model.safetensors")
     groom = generate("centre_part", 1_000_000, roots="guide")
     w = up.weight_map(groom.strands, texels=groom.texels)
