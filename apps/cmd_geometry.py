@@ -15,7 +15,13 @@ _SETTINGS = (
     ("max_angle_deg", float, "largest angle between a tangent and an agreeing view's plane"),
     ("min_inliers", int, "views that must agree on a point"),
     ("min_confidence", float, "confidence in [0, 1] a point needs"),
-)
+    ("depth_cue", str, "what picks each ray's depth: photo (image patches agree with the "
+     "neighbouring views) or orientation (2D orientations agree; for photos whose lighting "
+     "changes between views)"),
+    ("patch_radius", int, "radius of the photo cue's patches, px"),
+    ("photo_views", int, "neighbouring views each view's patches are compared with"),
+    ("min_photo", float, "mean normalised cross-correlation in [-1, 1] a point's patches need"),
+)  # fmt: skip
 
 
 def add_parser(sub) -> None:

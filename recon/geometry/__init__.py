@@ -20,10 +20,13 @@ import numpy as np
 import torch
 
 from prior import GroomfitError
-from recon.geometry.lines import LineViews, fuse, line_points
+from recon.geometry.lines import LineViews, RaySearch, fuse, line_points
+from recon.geometry.photo import PhotoView, neighbours
 from recon.geometry.volume import ViewData, Volume, hair_volume, surface_depth, surface_voxels
 
-__all__ = ["GeometryConfig", "HairGeometry", "hair_geometry"]
+__all__ = ["DEPTH_CUES", "GeometryConfig", "HairGeometry", "hair_geometry"]
+
+DEPTH_CUES = ("photo", "orientation")
 
 
 @dataclass(frozen=True)
@@ -43,19 +46,31 @@ class GeometryConfig:
         min_orient_conf: orientation confidence a starting pixel needs.
         min_confidence: confidence in [0, 1] a point needs to be kept.
         fuse_mm: one point per cell of this size (mm) survives.
+        depth_cue: what picks a ray's depth: ``"photo"`` (image patches agree
+            with the neighbouring views) or ``"orientation"`` (2D orientations
+            agree across the views); see :mod:`recon.geometry.lines`.
+        patch_radius: radius (px) of the photo cue's square patches.
+        photo_views: neighbouring views (closest optical axes, within 80°)
+            each view's patches are compared with.
+        min_photo: the mean normalised cross-correlation in [-1, 1] a point's
+            patches need (photo cue).
     """
 
     voxel_mm: float = 2.0
     k: int = 1
     min_views: int = 2
     stride: int = 2
-    depth_range_mm: float = 10.0
+    depth_range_mm: float = 25.0
     depth_step_mm: float = 1.0
     max_angle_deg: float = 10.0
     min_inliers: int = 3
     min_orient_conf: float = 0.3
     min_confidence: float = 0.5
     fuse_mm: float = 1.0
+    depth_cue: str = "photo"
+    patch_radius: int = 3
+    photo_views: int = 4
+    min_photo: float = 0.2
 
     def __post_init__(self) -> None:
         positive = ("voxel_mm", "depth_range_mm", "depth_step_mm", "max_angle_deg", "fuse_mm")
@@ -63,7 +78,9 @@ class GeometryConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
                 raise GroomfitError(f"geometry: {name} must be a positive number, not {value!r}")
-        for name, least in (("k", 0), ("min_views", 1), ("stride", 1), ("min_inliers", 2)):
+        integers = (("k", 0), ("min_views", 1), ("stride", 1), ("min_inliers", 2), ("patch_radius", 1),
+                    ("photo_views", 1))  # fmt: skip
+        for name, least in integers:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < least:
                 raise GroomfitError(
@@ -73,6 +90,12 @@ class GeometryConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and 0 <= value <= 1):
                 raise GroomfitError(f"geometry: {name} must be in [0, 1], not {value!r}")
+        if not (isinstance(self.min_photo, (int, float)) and -1 <= self.min_photo <= 1):
+            raise GroomfitError(f"geometry: min_photo must be in [-1, 1], not {self.min_photo!r}")
+        if self.depth_cue not in DEPTH_CUES:
+            raise GroomfitError(
+                f"geometry: depth_cue must be one of {', '.join(DEPTH_CUES)}, not {self.depth_cue!r}"
+            )
         if self.max_angle_deg >= 90:
             raise GroomfitError("geometry: max_angle_deg must be below 90")
         if not 0.5 <= self.voxel_mm <= 50:
@@ -97,6 +120,7 @@ class HairGeometry:
         tangents: ``(N, 3)`` float32 unit undirected strand tangents.
         confidence: ``(N,)`` float32 in [0, 1].
         inliers: ``(N,)`` int views that agree on each point.
+        photo: ``(N,)`` float32 photo score (mean NCC; NaN for the orientation cue).
         volume: the hair :class:`recon.geometry.volume.Volume`.
     """
 
@@ -104,6 +128,7 @@ class HairGeometry:
     tangents: np.ndarray
     confidence: np.ndarray
     inliers: np.ndarray
+    photo: np.ndarray
     volume: Volume
 
 
@@ -159,27 +184,35 @@ def hair_geometry(views, orients, alignment, head, config: GeometryConfig | None
         LineViews.build(d, theta, conf, surface_depth(volume, d.camera, surface))
         for d, (theta, conf) in zip(data, orients, strict=True)
     ]
-    found = [
-        line_points(
-            i,
-            lviews,
+    photos = None
+    if cfg.depth_cue == "photo":
+        photos = [PhotoView.build(d.camera, v.image) for d, v in zip(data, views, strict=True)]
+    found = []
+    for i in range(len(lviews)):
+        search = RaySearch(
             stride=cfg.stride,
             offsets=cfg.offsets(),
             max_angle_deg=cfg.max_angle_deg,
             min_views=cfg.min_inliers,
             min_conf=cfg.min_orient_conf,
-        )  # fmt: skip
-        for i in range(len(lviews))
-    ]
-    pts, tan, conf, inl = (torch.cat([f[j] for f in found]) for j in range(4))
+            cue=cfg.depth_cue,
+            patch_radius=cfg.patch_radius,
+            neighbours=tuple(neighbours(cams, i, cfg.photo_views, 80.0)),
+            min_photo=cfg.min_photo,
+        )
+        found.append(line_points(i, lviews, search, photos))
+        say(f"lines: view {i + 1}/{len(lviews)}, {len(found[-1][0])} points")
+    pts, tan, conf, inl, photo = (torch.cat([f[j] for f in found]) for j in range(5))
     good = conf >= cfg.min_confidence
-    pts, tan, conf, inl = pts[good], tan[good], conf[good], inl[good]
-    keep = fuse(pts, conf, cfg.fuse_mm / 1000)
+    pts, tan, conf, inl, photo = pts[good], tan[good], conf[good], inl[good], photo[good]
+    rank = conf * photo.nan_to_num(1.0).clamp(min=0)  # the orientation cue: confidence alone
+    keep = fuse(pts, rank, cfg.fuse_mm / 1000)
     say(f"lines: {len(keep)} points")
     return HairGeometry(
         pts[keep].numpy().astype(np.float32),
         tan[keep].numpy().astype(np.float32),
         conf[keep].numpy().astype(np.float32),
         inl[keep].numpy(),
+        photo[keep].numpy().astype(np.float32),
         volume,
     )

@@ -13,13 +13,10 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
-from pathlib import Path
-
 import numpy as np
 
 from prior import GroomfitError
+from prior.formats.common import atomic_output
 from prior.formats.ply import read_elements, write_elements
 from recon.geometry.volume import Volume
 
@@ -71,16 +68,9 @@ def read_lines(path) -> tuple[np.ndarray, np.ndarray]:
 
 def save_volume(path, volume: Volume, to_export: np.ndarray) -> None:
     """Write ``volume`` and the fit -> export affine ``to_export (4, 4)`` (atomic)."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz")
-    os.close(fd)
-    try:
+    with atomic_output(path) as tmp:
         np.savez_compressed(tmp, occupied=volume.occupied, origin=volume.origin,
                             voxel=np.float64(volume.voxel), to_export=to_export)  # fmt: skip
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def load_volume(path) -> tuple[Volume, np.ndarray]:

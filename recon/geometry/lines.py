@@ -12,10 +12,14 @@ point comes from (column 0) are scored by their robust support
 accepted angle to a plane), the best one's inliers are refitted by least squares.
 
 The hull is fatter than the hair, so the depth of each surface pixel is searched
-along its ray, from just before the hull's surface to ``depth_range`` behind it:
-the depth whose orientations agree best across the views (largest support)
-wins -- LPMVS's line-based consistency, evaluated on a short stretch of each
-ray instead of a full plane sweep.
+along its ray, from just before the hull's surface to ``depth_range`` behind it.
+The depth whose image patches agree best with the neighbouring views wins
+(photo-consistency, :mod:`recon.geometry.photo`), or, for captures whose photos
+cannot be compared (lighting that changes between views), the depth whose
+orientations agree best across the views (largest support) -- LPMVS's
+line-based consistency, evaluated on a short stretch of each ray instead of a
+full plane sweep. On rendered hair the photo cue puts about twice as many points
+within 3 mm of a strand as the orientation cue (``benchmarks/GEOMETRY.md``).
 
 Frame: the fit's (template head frame, metres); cameras pinhole.
 """
@@ -28,11 +32,21 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from prior import GroomfitError
 from recon.camera import Camera
 from recon.distortion import project
+from recon.geometry.photo import PhotoView, photo_scores
 from recon.geometry.volume import ViewData
 
-__all__ = ["LineViews", "fit_tangents", "fuse", "line_points", "plane_normals", "support"]
+__all__ = [
+    "LineViews",
+    "RaySearch",
+    "fit_tangents",
+    "fuse",
+    "line_points",
+    "plane_normals",
+    "support",
+]
 
 
 @dataclass
@@ -136,80 +150,163 @@ def fit_tangents(normals: torch.Tensor, weights: torch.Tensor, max_angle_deg: fl
     return t, inl, torch.rad2deg(torch.asin(rms.clamp(max=1.0)))
 
 
-def _observe(points: torch.Tensor, view: LineViews, slack: float, margin: float):
-    """Plane normals ``(..., 3)`` and weights ``(...)`` of ``points (..., 3)`` in ``view``:
-    weight 0 where the view cannot see the point (outside the image or mask,
-    behind the head, or deeper than ``slack`` behind the hair volume's surface)."""
+def _seen(points: torch.Tensor, view: LineViews, slack: float, margin: float):
+    """Where ``view`` sees ``points (..., 3)``: pixels ``uv (..., 2)``, flat pixel
+    indices and the bool ``(...)`` -- inside the image and the mask's hull, not
+    behind the head (``margin`` metres allowed) and no deeper than ``slack``
+    behind the hair volume's surface."""
     cam = view.data.camera
     h, w = view.theta.shape
     uv, z = project(points, cam)
     iu, iv = uv[..., 0].round().long(), uv[..., 1].round().long()
     inside = (iu >= 0) & (iu < w) & (iv >= 0) & (iv < h) & (z > 1e-6)
     pix = iu.clamp(0, w - 1) + w * iv.clamp(0, h - 1)
-    conf = torch.from_numpy(view.conf).reshape(-1)[pix]
     hull = torch.from_numpy(view.hull_depth).reshape(-1)[pix]
     head = torch.from_numpy(view.data.head_depth).reshape(-1)[pix]
-    seen = inside & (z <= hull + slack) & (z <= head + margin)
+    mask = torch.from_numpy(view.data.mask).reshape(-1)[pix]
+    return uv, pix, inside & mask & (z <= hull + slack) & (z <= head + margin)
+
+
+def _observe(points: torch.Tensor, view: LineViews, slack: float, margin: float):
+    """Plane normals ``(..., 3)`` and weights ``(...)`` of ``points (..., 3)`` in ``view``:
+    the orientation confidence where the view sees the point (:func:`_seen`), else 0."""
+    uv, pix, seen = _seen(points, view, slack, margin)
+    conf = torch.from_numpy(view.conf).reshape(-1)[pix]
     theta = torch.from_numpy(view.theta).reshape(-1)[pix]
-    return plane_normals(cam, uv, theta), torch.where(seen, conf, torch.zeros_like(conf))
+    normals = plane_normals(view.data.camera, uv, theta)
+    return normals, torch.where(seen, conf, torch.zeros_like(conf))
+
+
+def _refine(score: torch.Tensor, best: torch.Tensor) -> torch.Tensor:
+    """Sub-step offsets in [-0.5, 0.5] (steps) of the maxima ``best (P,)`` of
+    ``score (P, K)``: the vertex of the parabola through it and its neighbours
+    (0 at either end or where the score is not concave there)."""
+    k = score.shape[1]
+    pick = torch.arange(len(best))
+    lo, hi = (best - 1).clamp(min=0), (best + 1).clamp(max=k - 1)
+    s0, sm, sp = score[pick, best], score[pick, lo], score[pick, hi]
+    curve = sm - 2 * s0 + sp
+    ok = (best > 0) & (best < k - 1) & (curve < 0)
+    delta = 0.5 * (sm - sp) / torch.where(ok, curve, -torch.ones_like(curve))
+    return torch.where(ok, delta.clamp(-0.5, 0.5), torch.zeros_like(delta))
+
+
+@dataclass
+class RaySearch:
+    """How :func:`line_points` searches each ray.
+
+    Attributes:
+        stride: every ``stride``-th mask pixel per axis starts a ray.
+        offsets: ``(K,)`` depths searched relative to the hull's surface (metres,
+            evenly spaced).
+        max_angle_deg: largest angle between a tangent and an agreeing view's plane.
+        min_views: views (the reference included) that must agree on a tangent.
+        min_conf: orientation confidence a starting pixel needs.
+        cue: ``"photo"`` (mean NCC of image patches over the neighbouring views,
+            :mod:`recon.geometry.photo`) or ``"orientation"`` (:func:`support`).
+        patch_radius: the photo patch's radius (pixels).
+        neighbours: for the photo cue, the views compared with the reference.
+        min_photo: the photo score a point needs (its NCC, in [-1, 1]).
+    """
+
+    stride: int
+    offsets: np.ndarray
+    max_angle_deg: float
+    min_views: int
+    min_conf: float
+    cue: str = "photo"
+    patch_radius: int = 3
+    neighbours: tuple[int, ...] = ()
+    min_photo: float = 0.2
 
 
 @torch.no_grad()
-def line_points(index: int, views: list[LineViews], *, stride: int, offsets: np.ndarray,
-                max_angle_deg: float, min_views: int, min_conf: float,
-                chunk: int = 2048) -> tuple[torch.Tensor, ...]:  # fmt: skip
+def line_points(index: int, views: list[LineViews], search: RaySearch,
+                photos: list[PhotoView] | None = None, chunk: int = 1024) -> tuple[torch.Tensor, ...]:  # fmt: skip
     """The oriented surface points found from view ``index``.
 
-    Every ``stride``-th mask pixel (each axis) with an orientation confidence of
-    at least ``min_conf`` and a hull depth is searched at ``hull depth +
-    offsets (K,)`` (metres); the depth of largest :func:`support` wins, and
-    :func:`fit_tangents` gives its tangent there.
+    Every ``search.stride``-th mask pixel (each axis) with an orientation
+    confidence of at least ``search.min_conf`` and a hull depth is searched at
+    ``hull depth + search.offsets`` (metres). The depth of the best score wins
+    (the photo cue: :func:`recon.geometry.photo.photo_scores` against the
+    views ``search.neighbours``; the orientation cue: :func:`support` against
+    every view), refined between the steps by a parabola, and
+    :func:`fit_tangents` over every view gives its tangent there.
 
     Returns ``points (M, 3)``, ``tangents (M, 3)``, ``confidence (M,)`` in [0, 1]
-    (inlier share of the seeing views' weight times ``1 - rms / tau``) and
-    ``inliers (M,)`` (views that agree, the reference included), for the pixels
-    with at least ``min_views`` inliers.
+    (inlier share of the seeing views' weight times ``1 - rms / tau``),
+    ``inliers (M,)`` (views that agree, the reference included) and ``photo
+    (M,)`` (the photo score; NaN for the orientation cue), for the pixels with
+    at least ``min_views`` inliers (and, for the photo cue, a photo score of
+    at least ``min_photo``).
     """
+    if search.cue not in ("photo", "orientation"):
+        raise GroomfitError(f"geometry: unknown depth cue {search.cue!r}")
+    if search.cue == "photo" and photos is None:
+        raise GroomfitError("geometry: the photo cue needs the views' images")
     src = views[index]
     cam = src.data.camera
     others = [v for i, v in enumerate(views) if i != index]
+    near = [i for i in search.neighbours if i != index]
     h, w = src.theta.shape
     grid = np.zeros((h, w), dtype=bool)
-    grid[stride // 2 :: stride, stride // 2 :: stride] = True
-    rows, cols = np.nonzero(grid & (src.conf >= min_conf) & np.isfinite(src.hull_depth))
+    grid[search.stride // 2 :: search.stride, search.stride // 2 :: search.stride] = True
+    rows, cols = np.nonzero(grid & (src.conf >= search.min_conf) & np.isfinite(src.hull_depth))
+    offsets = np.asarray(search.offsets, np.float64)
+    step = float(offsets[1] - offsets[0]) if len(offsets) > 1 else 0.0
     offs = torch.as_tensor(offsets, dtype=torch.float32)
-    slack = float(offsets.max()) + float(offsets[1] - offsets[0] if len(offsets) > 1 else 0.0)
+    slack = float(offsets.max()) + step
     kinv = torch.as_tensor(np.linalg.inv(cam.K), dtype=torch.float32)
     rot = torch.as_tensor(cam.R, dtype=torch.float32)
     centre = torch.as_tensor(cam.center, dtype=torch.float32)
+    tau = math.sin(math.radians(search.max_angle_deg))
     head_margin = 0.003  # metres: a point this close behind the head still counts as seen
-    out: list[list[torch.Tensor]] = [[], [], [], []]
+    out: list[list[torch.Tensor]] = [[], [], [], [], []]
     for s in range(0, len(rows), chunk):
-        r, c = torch.from_numpy(rows[s : s + chunk]), torch.from_numpy(cols[s : s + chunk])
-        uv = torch.stack([c, r], 1).float()
+        r, c = rows[s : s + chunk], cols[s : s + chunk]
+        uv = torch.from_numpy(np.stack([c, r], 1)).float()
         ray = torch.cat([uv, torch.ones(len(uv), 1)], 1) @ kinv.T @ rot  # world, z = 1
-        d = torch.from_numpy(src.hull_depth[rows[s : s + chunk], cols[s : s + chunk]])
-        pts = centre + (d[:, None, None] + offs[None, :, None]) * ray[:, None]  # (P, K, 3)
-        th = torch.from_numpy(src.theta[rows[s : s + chunk], cols[s : s + chunk]])
-        n0 = plane_normals(cam, uv, th)[:, None].expand(-1, len(offs), -1)
-        w0 = torch.from_numpy(src.conf[rows[s : s + chunk], cols[s : s + chunk]])
-        obs = [_observe(pts, v, slack, head_margin) for v in others]
-        normals = torch.stack([n0, *[o[0] for o in obs]], -2)  # (P, K, V, 3)
-        weights = torch.stack([w0[:, None].expand(-1, len(offs)), *[o[1] for o in obs]], -1)
-        score, _ = support(normals, weights, max_angle_deg)
+        depth = torch.from_numpy(src.hull_depth[r, c])[:, None] + offs[None]  # (P, K)
+        pts = centre + depth[..., None] * ray[:, None]  # (P, K, 3)
+        th = torch.from_numpy(src.theta[r, c])
+        n0 = plane_normals(cam, uv, th)
+        w0 = torch.from_numpy(src.conf[r, c])
+        if search.cue == "photo":
+            seen = torch.stack([_seen(pts, views[i], slack, head_margin)[2] for i in near], -1)
+            score = photo_scores(photos[index], uv, depth, [photos[i] for i in near], seen,
+                                 search.patch_radius)  # fmt: skip
+        else:
+            obs = [_observe(pts, v, slack, head_margin) for v in others]
+            normals = torch.stack([n0[:, None].expand(-1, len(offs), -1), *[o[0] for o in obs]], -2)
+            weights = torch.stack([w0[:, None].expand(-1, len(offs)), *[o[1] for o in obs]], -1)
+            score, _ = support(normals, weights, search.max_angle_deg)
         best = score.argmax(-1)
         pick = torch.arange(len(best))
-        nb, wb = normals[pick, best], weights[pick, best]
-        t, inl, res = fit_tangents(nb, wb, max_angle_deg)
-        tau = math.sin(math.radians(max_angle_deg))
+        best_depth = depth[pick, best] + _refine(score, best) * step
+        point = centre + best_depth[:, None] * ray
+        obs = [_observe(point, v, slack, head_margin) for v in others]
+        nb = torch.stack([n0, *[o[0] for o in obs]], -2)
+        wb = torch.stack([w0, *[o[1] for o in obs]], -1)
+        t, inl, res = fit_tangents(nb, wb, search.max_angle_deg)
         share = (wb * inl).sum(-1) / wb.sum(-1).clamp(min=1e-12)
         conf = share * (1 - torch.sin(torch.deg2rad(res)) / tau).clamp(min=0)
-        keep = inl.sum(-1) >= min_views
-        for lst, val in zip(out, (pts[pick, best], t, conf, inl.sum(-1)), strict=True):
+        keep = inl.sum(-1) >= search.min_views
+        photo = score[pick, best]
+        if search.cue == "photo":
+            keep &= photo >= search.min_photo
+        else:
+            photo = torch.full_like(photo, float("nan"))
+        for lst, val in zip(out, (point, t, conf, inl.sum(-1), photo), strict=True):
             lst.append(val[keep])
     if not out[0]:
         empty = torch.zeros(0, 3)
-        return empty, empty.clone(), torch.zeros(0), torch.zeros(0, dtype=torch.long)
+        return (
+            empty,
+            empty.clone(),
+            torch.zeros(0),
+            torch.zeros(0, dtype=torch.long),
+            torch.zeros(0),
+        )
     return tuple(torch.cat(x) for x in out)
 
 

@@ -44,9 +44,11 @@ def test_geometry_writes_lines_and_volume_better_than_random(geometry_run, capsy
     assert ours[key] > 0.1 and ours[key] > 3 * random[key]
 
 
-def test_geometry_json_summary(geometry_run, tmp_path, capsys):
+def test_geometry_json_summary_orientation_cue(geometry_run, tmp_path, capsys):
     capture, out, _ = geometry_run
-    assert cli("geometry", capture, "-o", tmp_path, "--json", *FAST) == 0
+    assert (
+        cli("geometry", capture, "-o", tmp_path, "--json", "--depth-cue", "orientation", *FAST) == 0
+    )
     summary = json.loads(capsys.readouterr().out)
     assert summary["points"] > 200 and summary["seconds"] > 0
     for key in ("covered_3mm_30deg", "precision_3mm_30deg", "visible_fraction"):
@@ -60,6 +62,9 @@ def test_geometry_json_summary(geometry_run, tmp_path, capsys):
         (["--voxel-mm", "0"], "voxel_mm"),
         (["--k", "-1"], "k must"),
         (["--min-confidence", "3"], "min_confidence"),
+        (["--depth-cue", "sound"], "depth_cue"),
+        (["--min-photo", "2"], "min_photo"),
+        (["--patch-radius", "0"], "patch_radius"),
     ],  # fmt: skip
 )
 def test_geometry_bad_settings_exit_2(geometry_run, tmp_path, capsys, argv, words):

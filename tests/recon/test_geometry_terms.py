@@ -1,0 +1,135 @@
+"""recon.geometry.photo and recon.geometry.field: photo-consistency along rays,
+and the 3D loss terms of the fit."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from recon.camera import orbit_cameras
+from recon.geometry import HairGeometry
+from recon.geometry.field import GeometryTerms
+from recon.geometry.photo import PhotoView, ncc, neighbours, patch_offsets, photo_scores
+from recon.geometry.volume import Volume
+
+
+def _texture(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """A fixed random-looking texture of the plane (metres -> [0, 1])."""
+    rng = np.random.default_rng(3)
+    out = np.zeros_like(x)
+    for _ in range(12):
+        k = rng.normal(0, 400, 2)
+        out += np.sin(k[0] * x + k[1] * y + rng.uniform(0, 6.3))
+    return 0.5 + out / 12
+
+
+def _plane_image(cam, z0: float) -> np.ndarray:
+    """``(H, W, 3)`` uint8 photo of the textured plane ``z = z0`` (world)."""
+    v, u = np.mgrid[: cam.height, : cam.width].astype(np.float64)
+    ray = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(cam.K).T @ cam.R
+    t = (z0 - cam.center[2]) / ray[..., 2]
+    p = cam.center + t[..., None] * ray
+    g = np.clip(_texture(p[..., 0], p[..., 1]), 0, 1)
+    return np.repeat((g * 255).astype(np.uint8)[..., None], 3, -1)
+
+
+def test_photo_score_peaks_at_the_true_depth():
+    # cameras in front of a textured plane through the orbit's target
+    ring = orbit_cameras(40, 96, target=(0.0, 0.0, 0.0), elevations_deg=(-15.0, 0.0, 15.0))
+    cams = [c for c in ring if c.center[2] > 0.6]
+    assert len(cams) >= 4
+    views = [PhotoView.build(c, _plane_image(c, 0.0)) for c in cams]
+    near = neighbours(cams, 0, 3, 80.0)
+    assert len(near) == 3 and 0 not in near
+    src = cams[0]
+    rng = np.random.default_rng(0)
+    uv = torch.tensor(rng.uniform(30, 66, (40, 2)), dtype=torch.float32)
+    ray = np.concatenate([uv.numpy(), np.ones((40, 1))], 1) @ np.linalg.inv(src.K).T @ src.R
+    true = (0.0 - src.center[2]) / ray[:, 2]  # the plane's depth (camera z) per pixel
+    steps = torch.arange(-8, 9) * 0.004  # a pixel is ~4 mm on the plane
+    depths = torch.tensor(true, dtype=torch.float32)[:, None] + steps[None]
+    seen = torch.ones(40, len(steps), len(near), dtype=torch.bool)
+    score = photo_scores(views[0], uv, depths, [views[j] for j in near], seen, radius=3)
+    best = score.argmax(1)
+    # within one step everywhere (the patches are fronto-parallel, the plane is not)
+    assert int((best - 8).abs().max()) <= 1 and float((best == 8).float().mean()) > 0.6
+    assert float(score[:, 8].mean()) > 0.8 > float(score[:, 0].mean())
+    # a hypothesis no neighbour sees scores -1
+    none = photo_scores(views[0], uv, depths, [views[j] for j in near], seen & False, radius=1)
+    assert bool((none == -1).all())
+
+
+def test_ncc_and_patch():
+    a = torch.tensor([[1.0, 2.0, 3.0, 5.0]])
+    assert torch.allclose(ncc(a, 2 * a + 1), torch.ones(1))
+    assert torch.allclose(ncc(a, -a), -torch.ones(1))
+    assert float(ncc(a, torch.ones(1, 4))) == 0.0  # a flat patch
+    o = patch_offsets(2)
+    assert o.shape == (25, 2) and bool((o[0] == 0).all())
+
+
+def _geometry(points, tangents, occupied, origin, voxel):
+    n = len(points)
+    return HairGeometry(
+        np.asarray(points, np.float32), np.asarray(tangents, np.float32),
+        np.ones(n, np.float32), np.full(n, 3), np.ones(n, np.float32),
+        Volume(occupied, np.asarray(origin, np.float64), voxel),
+    )  # fmt: skip
+
+
+def _line_geometry():
+    """A line field along x at y = z = 0 (1 mm apart) and a slab volume around it."""
+    xs = np.arange(-0.03, 0.0301, 0.001)
+    pts = np.stack([xs, 0 * xs, 0 * xs], 1)
+    tan = np.tile([1.0, 0.0, 0.0], (len(xs), 1))
+    occ = np.zeros((40, 11, 11), dtype=bool)
+    occ[5:35, 3:8, 3:8] = True  # x in [-0.03, 0.03), |y|, |z| <= 4 mm
+    return _geometry(pts, tan, occ, (-0.039, -0.010, -0.010), 0.002)
+
+
+def test_line_term_is_the_robust_distance_to_the_line():
+    terms = GeometryTerms(_line_geometry(), sigma=0.002)
+    x = torch.tensor([[0.0103, 0.0, 0.0]])
+    d = torch.tensor([[1.0, 0.0, 0.0]])
+    assert float(terms.line(x, d)) < 1e-6  # on the line, along it: sliding costs nothing
+    off = torch.tensor([[0.0103, 0.003, 0.0]])
+    expect = 0.003**2 / (0.003**2 + 0.002**2)
+    angle_free = float(terms.line(off, d))
+    assert abs(angle_free - expect) < 1e-5
+    # across the line costs more, and more near it than far from it
+    across = torch.tensor([[0.0, 1.0, 0.0]])
+    assert float(terms.line(x, across)) > 0.5
+    assert float(terms.line(off, across)) - angle_free < float(terms.line(x, across))
+    # the gradient pulls a point towards the line
+    p = off.clone().requires_grad_(True)
+    terms.line(p, d).backward()
+    assert float(p.grad[0, 1]) > 0 and abs(float(p.grad[0, 0])) < 1e-6
+
+
+def test_geometry_terms_gradcheck():
+    terms = GeometryTerms(_line_geometry(), sigma=0.002)
+    x = torch.tensor([[0.0104, 0.0021, -0.0013], [-0.0052, -0.0017, 0.0009]],
+                     dtype=torch.float64, requires_grad=True)  # fmt: skip
+    d = torch.nn.functional.normalize(torch.tensor([[1.0, 0.2, 0.1], [0.9, -0.3, 0.2]],
+                                                   dtype=torch.float64), dim=1).requires_grad_()  # fmt: skip
+    assert torch.autograd.gradcheck(lambda e: terms.line(x.detach(), e), (d,))
+    # in the points, with directions along the line (the angle's proximity
+    # weight is held fixed by design: a bad angle must not push a point away)
+    along = torch.tensor([[1.0, 0.0, 0.0]] * 2, dtype=torch.float64)
+    assert torch.autograd.gradcheck(lambda p: terms.line(p, along), (x,))
+    far = torch.tensor([[0.0104, 0.0151, -0.0013]], dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(terms.outside, (far,))
+
+
+def test_volume_term_is_zero_inside_and_huber_outside():
+    terms = GeometryTerms(_line_geometry(), sigma=0.002)
+    inside = torch.tensor([[0.0, 0.0, 0.0], [0.02, 0.002, -0.002]])
+    assert float(terms.outside(inside)) == 0.0
+    # 1 cm above the slab's top voxel centre (y = 4 mm), and far beyond the grid
+    # Huber with delta = 2 mm: 2 * (10 - 1) = 18 for 10 mm
+    above = float(terms.outside(torch.tensor([[0.0, 0.014, 0.0]])))
+    assert abs(above - 18.0) < 0.2
+    near = float(terms.outside(torch.tensor([[0.0, 0.005, 0.0]])))
+    assert abs(near - 0.5) < 0.05  # 1 mm: 0.5 * 1²
+    beyond = float(terms.outside(torch.tensor([[0.0, 0.5, 0.0]])))
+    assert abs(beyond - 2 * (496 - 1)) < 4  # the grid border is within a voxel
