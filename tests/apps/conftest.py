@@ -4,9 +4,11 @@ seconds, and the CLI in this process."""
 
 from __future__ import annotations
 
-FAST = ["--hairstyle-steps", 2, "--strand-steps", 2, "--candidates", 2, "--duplicates", 1,
-        "--wisps", 0, "--max-image-size", 96, "--no-report"]  # fmt: skip
-"""``groomfit reconstruct`` flags for a seconds-long fit of :func:`capture`."""
+FAST = ["--hairstyle-steps", 2, "--strand-steps", 2, "--candidates", 2, "--no-bank",
+        "--duplicates", 1, "--wisps", 0, "--max-image-size", 96, "--no-report"]  # fmt: skip
+"""``groomfit reconstruct`` flags for a seconds-long fit of :func:`capture`. Without
+the procedural bank: scoring its 56 candidates was half of each fit (its wiring is
+tests/recon/test_hairstyle_bank.py's)."""
 
 
 def cli(*argv) -> int:
