@@ -4,26 +4,50 @@ and the fitted codes feeding densify and sample."""
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
+import shutil
 
+import pytest
 import torch
 
 from recon.fit import STAGES
 from tests.apps.conftest import FAST, cli
 
+DENSE = ["--dense-steps", 2]
+"""The shared run's stage-5 flag (two steps of the dense fit)."""
 
-def test_cli_reconstruct_end_to_end_and_bad_input(capture, tmp_path, capsys):
+
+@pytest.fixture(scope="module")
+def fitted(capture, tmp_path_factory):
+    """``(folder, JSON summary)`` of one finished ``reconstruct --json`` of the
+    capture with FAST and DENSE flags, shared by the tests of its outputs (a
+    fit is most of each test's time); read only: a test that changes a run
+    copies it first."""
+    from tests.conftest import _listing
+
+    out = tmp_path_factory.mktemp("fitted") / "run"
+    stdout = io.StringIO()
+    with contextlib.redirect_stdout(stdout):
+        assert cli("reconstruct", capture, "-o", out, "--json", *DENSE, *FAST) == 0
+    before = _listing(out)
+    yield out, json.loads(stdout.getvalue())
+    assert _listing(out) == before, "a test wrote into the shared run"
+
+
+def test_cli_reconstruct_end_to_end_and_bad_input(capture, fitted, tmp_path, capsys):
     from prior.formats import read_curves
 
-    out = tmp_path / "cli"
-    assert cli("reconstruct", capture, "-o", out, "--json", *FAST) == 0
-    summary = json.loads(capsys.readouterr().out)
+    run, summary = fitted
     assert summary["strands"] > 1000 and set(summary["stage_seconds"]) == set(STAGES)
-    assert len(read_curves(out / "groom.usd")) == summary["strands"]
+    assert len(read_curves(run / "groom.usd")) == summary["strands"]
+    out = tmp_path / "cli"
+    shutil.copytree(run, out)
     # a second run into the same folder needs --resume or --overwrite
-    assert cli("reconstruct", capture, "-o", out, "--json", *FAST) == 2
+    assert cli("reconstruct", capture, "-o", out, "--json", *DENSE, *FAST) == 2
     assert "--resume" in capsys.readouterr().err
-    assert cli("reconstruct", capture, "-o", out, "--json", "--resume", *FAST) == 0
+    assert cli("reconstruct", capture, "-o", out, "--json", "--resume", *DENSE, *FAST) == 0
     capsys.readouterr()
     assert cli("reconstruct", tmp_path / "nope", "-o", out) == 2
     assert cli("reconstruct", capture, "-o", out, "--resume", "--overwrite") == 2
@@ -45,22 +69,21 @@ def test_cli_reconstruct_end_to_end_and_bad_input(capture, tmp_path, capsys):
         else:
             save_file({"param": torch.zeros(3, 2), "step": torch.tensor([2]),
                        "lr": torch.tensor([0.1])}, str(ckpt))  # fmt: skip
-        assert cli("reconstruct", capture, "-o", out, "--resume", "--quiet", *FAST) == 2, damage
+        assert cli("reconstruct", capture, "-o", out, "--resume", "--quiet", *DENSE,
+                   *FAST) == 2, damage  # fmt: skip
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "strands.safetensors: damaged checkpoint" in err[0], damage
         assert "--overwrite" in err[0]
 
 
-def test_fitted_codes_feed_densify_and_sample(capture, tmp_path, capsys):
+def test_fitted_codes_feed_densify_and_sample(fitted, tmp_path, capsys):
     from prior.formats import read_curves
 
-    out = tmp_path / "run"
-    assert cli("reconstruct", capture, "-o", out, "--json", "--quiet", *FAST) == 0
-    fitted = json.loads(capsys.readouterr().out)
+    out, summary = fitted
     codes = out / "codes.safetensors"
     assert cli("sample", "--codes", codes, "-o", tmp_path / "guides.usda") == 0
     guides = read_curves(tmp_path / "guides.usda")
-    assert len(guides) == fitted["guides"] == len(read_curves(out / "guides.usd"))
+    assert len(guides) == summary["guides"] == len(read_curves(out / "guides.usd"))
     assert cli("densify", codes, "-o", tmp_path / "dense.data", "--duplicates", 1, "--wisps", 0,
                 "--no-penetration", "--json") == 0  # fmt: skip
     assert len(read_curves(tmp_path / "dense.data")) > 1000
@@ -69,10 +92,8 @@ def test_fitted_codes_feed_densify_and_sample(capture, tmp_path, capsys):
     assert cli("densify", bad, "-o", tmp_path / "x.data") == 2
 
 
-def test_cli_dense_steps(capture, tmp_path, capsys):
-    out = tmp_path / "cli"
-    assert cli("reconstruct", capture, "-o", out, "--json", "--dense-steps", 2, *FAST) == 0
-    s = json.loads(capsys.readouterr().out)
+def test_cli_dense_steps(capture, fitted, tmp_path, capsys):
+    out, s = fitted
     m = json.loads((out / "metrics.json").read_text())
     # the stage times are the run's, parts of the command's total
     assert s["stage_seconds"] == {k: v["seconds"] for k, v in m["stages"].items()}
