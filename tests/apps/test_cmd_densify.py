@@ -49,11 +49,11 @@ def test_cli_densify_end_to_end(guide_file, tmp_path, capsys):
     out2 = tmp_path / "dense2.hair"
     assert cli(*argv[:3], out2, *argv[4:]) == 0
     assert out.read_bytes() == out2.read_bytes()
-    # the text summary
-    assert cli("densify", str(guide_file), "-o", str(out2), "--duplicates", "1",
-               "--no-penetration", "--wisps", "0") == 0  # fmt: skip
+    # the text summary (of a quick run: no clearance lift, refinement or copies)
+    assert cli("densify", str(guide_file), "-o", str(out2), "--duplicates", "1", "--method",
+               "nearest", "--no-lift", "--no-penetration", "--wisps", "0") == 0  # fmt: skip
     text = capsys.readouterr().out
-    assert "strands from 320 guides" in text and "wrote" in text
+    assert "strands from 320 guides (nearest)" in text and "wrote" in text
 
 
 def test_cli_densify_bad_input_exits_2(guide_file, tmp_path, capsys):
@@ -97,7 +97,10 @@ def test_densify_cli_method_flags(tmp_path, capsys):
     out = tmp_path / "d.ply"
     assert cli("densify", str(guides), "-o", str(out), "--method", "neural", "--no-neural") == 2
     assert not out.exists()
-    quick = ["--duplicates", "1", "--wisps", "0", "--noise", "0", "--no-penetration", "--json"]
+    # the method decides the blend weights, not the clearance lift: without the lift
+    # (2/3 of an upsampling) the four runs take seconds
+    quick = ["--duplicates", "1", "--wisps", "0", "--noise", "0", "--no-penetration", "--no-lift",
+             "--json"]  # fmt: skip
     points = {}
     for flags, method in (([], "neural"), (["--no-neural"], "bilinear"),
                           (["--no-neural", "--method", "nearest"], "nearest"),
