@@ -21,6 +21,10 @@ from prior.strands import Curves
 from tests.conftest import random_curves
 
 MUTANTS = 200  # per format
+SLOW_MUTANTS = {".abc": 100, ".usdc": 100}
+"""Fewer for the formats whose reads cost far more: each Alembic read runs in a
+forked child (tens of ms in a big test process), and a few damaged .usdc files
+take USD seconds to refuse (the first 100 of the same seeded sequence)."""
 SPECIAL_INTS = [0, 1, 2, 3, -1, -2, 255, 256, 258, 65535, 65536, 2**31 - 1, -(2**31), 10**6]
 SPECIAL_WORDS = [b"0", b"-1", b"258", b"abc", b"", b"nan", b"inf", b"-inf", b"1e39", b"3.5",
                  b"[]", b"(", b"[0]", b"end_header", b"float", b"uchar", b"list"]  # fmt: skip
@@ -146,11 +150,12 @@ def test_mutated_files_fail_in_one_line_or_convert_faithfully(tmp_path, capfd, o
     rng = np.random.default_rng(seed)
     path, out = tmp_path / name, tmp_path / "out.ply"
     outcomes = {"refused": 0, "read": 0}
-    for i in range(MUTANTS):
+    mutants = SLOW_MUTANTS.get(kind, MUTANTS)
+    for i in range(mutants):
         path.write_bytes(mutate(rng, data, text_end))
         out.unlink(missing_ok=True)
         try:
             outcomes[check_mutant(capfd, path, out)] += 1
         except BaseException as e:
             raise AssertionError(f"{kind} mutant {i} (seed {seed}): {type(e).__name__}: {e}") from e
-    assert outcomes["refused"] >= MUTANTS // 4, outcomes  # the mutations do damage
+    assert outcomes["refused"] >= mutants // 4, outcomes  # the mutations do damage
