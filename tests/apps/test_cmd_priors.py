@@ -40,7 +40,7 @@ def test_priors_lists_the_registered_names(capsys):
     assert all(r["description"].strip() for r in rows)
 
 
-def test_third_party_prior_through_the_entry_point(capture, tmp_path):
+def test_third_party_prior_through_the_entry_point(capture, tmp_path, capsys):
     env = _register(tmp_path, "bezier", "bezier_prior:load")
     listed = _cli(env, "priors", "--json")
     assert listed.returncode == 0, listed.stderr
@@ -53,14 +53,17 @@ def test_third_party_prior_through_the_entry_point(capture, tmp_path):
     assert len(metrics["history"]["strands"]) == 4  # 2 steps x the prior's scale 2
     assert json.loads(r.stdout)["strands"] > 1000
     # the codes name their prior, so densify finds it again through the entry point
+    # (a quick densification: what matters is that the prior is found)
     d = _cli(env, "densify", out / "codes.safetensors", "-o", tmp_path / "d.data", "--wisps", 0,
-             "--duplicates", 1, "--no-penetration")  # fmt: skip
+             "--duplicates", 1, "--no-penetration", "--no-lift", "--json")  # fmt: skip
     assert d.returncode == 0, d.stderr
-    # without the registration the name is unknown, and said so in one line
+    assert json.loads(d.stdout)["guides"] == json.loads(r.stdout)["guides"]
+    # without the registration (this process has none) the name is unknown, said in one line
     from prior.registry import prior_names
 
     if "bezier" in prior_names():
         return  # the example is pip-installed in this environment (README), so it is known
-    bare = _cli({**os.environ, "PYTHONPATH": str(REPO)}, "reconstruct", capture, "-o",
-                tmp_path / "x", "--prior", "bezier", *FAST)  # fmt: skip
-    assert bare.returncode == 2 and "unknown prior 'bezier'" in bare.stderr
+    assert cli("reconstruct", capture, "-o", tmp_path / "x", "--prior", "bezier", *FAST) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "unknown prior 'bezier'" in err[0], err
+    assert not (tmp_path / "x").exists()
