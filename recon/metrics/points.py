@@ -32,17 +32,21 @@ Thresholds are (2 mm, 20 deg), (3 mm, 30 deg) and (4 mm, 40 deg); keys are
 :func:`scores` is exact (it counts the same matches as the brute-force
 :func:`reference_scores`) and fast: one KD-tree per side; the 2 nearest
 neighbours of every query point first (they also give the Chamfer distance),
-then the 8 and the 32 nearest for the points still undecided at some threshold
-(their k nearest all lie within it, none in the right direction), then a ball
-query for the very few left. All thresholds are decided from the same
-queries; the points are queried in the trees' spatial order, threads take
-chunks of them.
+then the 8, 32, 128 and 512 nearest for the points still undecided at some
+threshold (their k nearest all lie within it, none in the right direction),
+each searching only as far as its widest open threshold, then a ball query for
+the very few left. A point leaves at its first match; a point without a tangent
+is never searched for. The candidates are gathered in batches of a fixed size
+(the ball query's counted first), so memory does not grow with how close the
+grooms are or how crowded a neighbourhood is. All thresholds are decided from
+the same queries; the points are queried in the trees' spatial order, threads
+take chunks of them.
 """
 
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from itertools import chain
 
@@ -64,11 +68,16 @@ __all__ = [
 THRESHOLDS: tuple[tuple[float, float], ...] = ((2.0, 20.0), (3.0, 30.0), (4.0, 40.0))
 """(distance in mm, angle in degrees) pairs of the protocol."""
 
-_TIERS = (2, 8, 32)
-"""Neighbour counts fetched in turn, each for the points the previous left open
-(tuned on dense synthetic grooms with benchmarks/bench_metrics.py)."""
+_TIERS = (2, 8, 32, 128, 512)
+"""Nearest-neighbour counts fetched in turn, each for the points the previous
+left open (tuned on dense synthetic and densified grooms with
+benchmarks/bench_metrics.py); then a ball query for the few left."""
 _CHUNK = 1 << 17
-"""Query points per task (bounds the memory of the gathered arrays)."""
+"""Query points per task (a unit of progress)."""
+_CANDIDATES = 1 << 19
+"""Most candidates (query points x neighbours) gathered at once per task: bounds
+the memory of the gathered arrays, however many neighbours a point needs
+(~80 MB per thread)."""
 _MARGIN = 1e-9
 """Relative slack on every KD-tree radius: the trees only propose candidates. A
 candidate is inside a threshold by the tree's distance where that clears the
@@ -194,7 +203,9 @@ def _summary(
 
 
 def _any_row(a: np.ndarray) -> np.ndarray:
-    """``a.any(axis=1)`` of a narrow ``(s, k)`` bool array, ~10x faster than it."""
+    """``a.any(axis=1)`` of an ``(s, k)`` bool array, ~10x faster than it when narrow."""
+    if a.shape[1] > 32:
+        return a.any(axis=1)
     out = a[:, 0].copy()
     for j in range(1, a.shape[1]):
         out |= a[:, j]
@@ -220,6 +231,7 @@ def _match(
     tref: np.ndarray,
     thresholds,
     workers: int,
+    progress=None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Which query points are matched, and their nearest distance.
 
@@ -230,6 +242,8 @@ def _match(
             strand order), or None: all of them, in the order they are.
         tree, tref: KD-tree over the ``(m, 3)`` reference points and their
             ``(m, 3)`` tangents.
+        progress: called with the number of query points just scored, after
+            each chunk of them (in the calling thread), or None.
 
     Returns:
         ``(T, n')`` bool, True where a query point has a reference point within
@@ -256,41 +270,58 @@ def _match(
 
         ok = np.zeros_like(open_)
         still = np.zeros_like(open_)
-        more = dist[:, -1]  # the k-th neighbour: more may lie beyond it
+        # The k-th neighbour: more may lie beyond it, unless k is all there are.
+        more = dist[:, -1] if dist.shape[1] < m else np.full(len(q), np.inf)
         for t in range(nt):
             ok[:, t] = open_[:, t] & _any_row(_inside(dist, radius[t], exact) & (cos >= cmin[t]))
             still[:, t] = open_[:, t] & ~ok[:, t] & (more <= reach[t])
         return ok, still
 
-    def knn(q, k):
-        dist, idx = tree.query(q, k=k, distance_upper_bound=bound)
+    def knn(q, k, upper=bound):
+        dist, idx = tree.query(q, k=k, distance_upper_bound=upper)
         return (dist[:, None], idx[:, None]) if k == 1 else (dist, idx)
 
-    def chunk(s: int) -> None:
+    def chunk(s: int) -> int:
         cut = slice(s, s + _CHUNK)
         sel = cut if order is None else order[cut]
         q, tq = points[sel], tangents[sel]
-        # Tiers of k nearest neighbours, each for the points that the previous
-        # one left open at some threshold (the first settles most of them).
-        dist, idx = knn(q, _TIERS[0])
+        # The first tier settles most points and gives the Chamfer distance.
+        dist, idx = knn(q, min(_TIERS[0], m))
         nearest[cut] = dist[:, 0]
-        ok, still = test(q, tq, dist, idx, np.ones((len(q), nt), dtype=bool))
+        # A point without a tangent never matches: nothing to look for.
+        open_ = np.repeat(tq.any(axis=1)[:, None], nt, axis=1)
+        ok, still = test(q, tq, dist, idx, open_)
         rows = np.flatnonzero(_any_row(still))
+        # Then more neighbours, only for the points still open at some threshold
+        # (their k nearest all lie within it, none in the right direction), each
+        # searching only as far as its widest open threshold, in batches of at
+        # most _CANDIDATES candidates; a point leaves at its first match.
         for k in _TIERS[1:]:
-            if not len(rows):
+            if not len(rows) or k > m:
                 break
-            dist, idx = knn(q[rows], k)
-            ok_r, still[rows] = test(q[rows], tq[rows], dist, idx, still[rows])
-            ok[rows] |= ok_r
-            rows = rows[_any_row(still[rows])]
+            step = max(1, _CANDIDATES // k)
+            widest = np.where(still[rows], reach, 0.0).max(axis=1)
+            keep = []
+            for upper in np.unique(widest):
+                same = rows[widest == upper]
+                for b in range(0, len(same), step):
+                    r = same[b : b + step]
+                    dist, idx = knn(q[r], k, float(upper))
+                    ok_r, still[r] = test(q[r], tq[r], dist, idx, still[r])
+                    ok[r] |= ok_r
+                    keep.append(r[_any_row(still[r])])
+            rows = np.concatenate(keep)
         # Then every point within the radius, for the few points still open.
         if len(rows):
             ok[rows] |= _ball(q[rows], tq[rows], still[rows], tree, tref, radius, cmin)
         hit[:, cut] = ok.T
+        return len(q)
 
     # Chunks run in threads: the tree queries and most numpy work release the GIL.
     with ThreadPoolExecutor(workers) as pool:
-        list(pool.map(chunk, range(0, n, _CHUNK)))
+        for done in pool.map(chunk, range(0, n, _CHUNK)):
+            if progress is not None:
+                progress(done)
     far = np.flatnonzero(~np.isfinite(nearest))
     if len(far):  # nothing within the largest threshold: an unbounded nearest query
         far_pts = points[far] if order is None else points[order[far]]
@@ -300,26 +331,32 @@ def _match(
 
 def _ball(q, tq, open_, tree, tref, radius, cmin) -> np.ndarray:
     """``(s, T)`` hits of query points ``q (s, 3)`` at their open thresholds
-    ``open_ (s, T)``, from every reference point within the largest open radius."""
+    ``open_ (s, T)``, from every reference point within the widest open radius.
+
+    The points are counted first and taken in batches of at most
+    :data:`_CANDIDATES` (a point with more alone): near the roots of a dense
+    groom a 4 mm ball holds ~10^4 points, and query_ball_point returns them as
+    Python lists (batches of a fixed 1024 queries could hold 10^7 of them)."""
     ref = tree.data
     r2 = radius * radius
     ok = np.zeros_like(open_)
-    # Small batches: near the roots of a dense groom a 4 mm ball holds ~10^4
-    # points, and query_ball_point returns them as Python lists (16K queries
-    # at once peaked at 20 GB on a badly fitted groom).
-    step = 1 << 10
-    for b in range(0, len(q), step):
-        qb, tb, ob = q[b : b + step], tq[b : b + step], open_[b : b + step]
-        rad = np.where(ob, radius[None, :] * (1.0 + _MARGIN), 0.0).max(axis=1)
-        lists = tree.query_ball_point(qb, rad, return_sorted=False)
+    rad = np.where(open_, radius[None, :] * (1.0 + _MARGIN), 0.0).max(axis=1)
+    ends = np.cumsum(tree.query_ball_point(q, rad, return_length=True))
+    b = 0
+    while b < len(q):
+        done = ends[b - 1] if b else 0
+        e = max(b + 1, int(np.searchsorted(ends, done + _CANDIDATES, side="right")))
+        lists = tree.query_ball_point(q[b:e], rad[b:e], return_sorted=False)
         lens = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
-        owner = np.repeat(np.arange(len(qb)), lens)
         cand = np.fromiter(chain.from_iterable(lists), dtype=np.int64, count=int(lens.sum()))
-        d2 = _sq_dist(qb[owner], ref[cand])
-        cos = _abs_cos(tb[owner], tref[cand])
+        del lists
+        owner = np.repeat(np.arange(b, e), lens)
+        d2 = _sq_dist(q[owner], ref[cand])
+        cos = _abs_cos(tq[owner], tref[cand])
         for t in range(len(radius)):
-            good = (d2 <= r2[t]) & (cos >= cmin[t]) & ob[owner, t]
-            ok[b + np.unique(owner[good]), t] = True
+            good = (d2 <= r2[t]) & (cos >= cmin[t]) & open_[owner, t]
+            ok[np.unique(owner[good]), t] = True
+        b = e
     return ok
 
 
@@ -331,28 +368,22 @@ def _workers(workers: int) -> int:
     return int(workers)
 
 
-def _coherent(points: np.ndarray, tangents: np.ndarray, rebuild: bool):
-    """A KD-tree over the points and a spatially coherent order to query them in.
-
-    The order is the tree's leaf order. With ``rebuild`` the points and tangents
-    are sorted into it and the tree is rebuilt over them (fast on sorted points;
-    queries *into* that tree then run a few per cent faster): worth it for the
-    smaller side. Returns (points, tangents, tree, order or None for in order).
-    """
-    # Unbalanced, uncompacted trees build ~1.6x faster and query as fast.
+def _coherent(points: np.ndarray) -> tuple[cKDTree, np.ndarray]:
+    """A KD-tree over the points and a spatially coherent order to query them in
+    (the tree's leaf order). The points are not copied into that order: on two
+    150K-strand grooms the copies cost 0.7 GB for a few per cent of speed."""
+    # Unbalanced, uncompacted trees build ~1.6x faster and query as fast. Their
+    # leaf order is also the order of the Chamfer sums and of --max-points
+    # subsets: another leaf size would change the last bits and the estimates.
     tree = cKDTree(points, balanced_tree=False, compact_nodes=False)
-    if not rebuild:
-        return points, tangents, tree, tree.indices
-    points, tangents = points[tree.indices], tangents[tree.indices]
-    return points, tangents, cKDTree(points, balanced_tree=False, compact_nodes=False), None
+    return tree, tree.indices
 
 
-def _subset(n: int, order, max_points: int | None, rng: np.random.Generator):
-    """``order`` (None: all n in order), or a seeded subset of ``max_points`` of it."""
-    if max_points is None or n <= max_points:
+def _subset(order: np.ndarray, max_points: int | None, rng: np.random.Generator):
+    """``order``, or a seeded subset of ``max_points`` of it (in its order)."""
+    if max_points is None or len(order) <= max_points:
         return order
-    keep = np.sort(rng.choice(n, size=max_points, replace=False))
-    return keep if order is None else order[keep]
+    return order[np.sort(rng.choice(len(order), size=max_points, replace=False))]
 
 
 def scores(
@@ -363,6 +394,7 @@ def scores(
     max_points: int | None = None,
     seed: int = 0,
     workers: int = -1,
+    progress: Callable[[int, int], None] | None = None,
 ) -> dict[str, float]:
     """Point-wise precision/recall/F1 and Chamfer distance of a reconstruction.
 
@@ -379,6 +411,9 @@ def scores(
             estimate. Default: every point (exact).
         seed: seed of that subsampling.
         workers: threads for the neighbour queries (-1: every usable core).
+        progress: called as ``progress(done, total)`` from the calling thread
+            after each chunk of query points: how many of the ``total`` query
+            points of both directions are scored so far (for a progress bar).
 
     Returns:
         ``{"precision_2mm_20deg": ..., "recall_2mm_20deg": ..., "f1_2mm_20deg":
@@ -390,7 +425,7 @@ def scores(
     g_pts, g_cnt = _as_groom(gt, "gt")
     return _scores_of(
         p_pts, point_tangents(p_pts, p_cnt), g_pts, point_tangents(g_pts, g_cnt),
-        thresholds, max_points, seed, workers,
+        thresholds, max_points, seed, workers, progress,
     )  # fmt: skip
 
 
@@ -436,23 +471,35 @@ def oriented_scores(
     return _scores_of(p_pts, p_tan, g_pts, g_tan, thresholds, max_points, seed, workers)
 
 
-def _scores_of(p_pts, p_tan, g_pts, g_tan, thresholds, max_points, seed, workers):
+def _scores_of(p_pts, p_tan, g_pts, g_tan, thresholds, max_points, seed, workers, progress=None):
     """The matching of :func:`scores` on validated points and unit tangents."""
     if max_points is not None and (int(max_points) != max_points or max_points < 1):
         raise GroomfitError(f"max_points must be a positive integer, not {max_points!r}")
     _limits(thresholds)
     workers = _workers(workers)
-    # Matching is by position only, so both sides may be reordered freely.
-    small = len(p_pts) <= len(g_pts)
-    p_pts, p_tan, p_tree, p_ord = _coherent(p_pts, p_tan, small)
-    g_pts, g_tan, g_tree, g_ord = _coherent(g_pts, g_tan, not small)
+    # Matching is by position only, so both sides may be queried in any order.
+    p_tree, p_ord = _coherent(p_pts)
+    g_tree, g_ord = _coherent(g_pts)
     rng = np.random.default_rng(seed)
-    p_ord = _subset(len(p_pts), p_ord, max_points, rng)
-    g_ord = _subset(len(g_pts), g_ord, max_points, rng)
-    hit_p, near_p = _match(p_pts, p_tan, p_ord, g_tree, g_tan, thresholds, workers)
-    hit_g, near_g = _match(g_pts, g_tan, g_ord, p_tree, p_tan, thresholds, workers)
-    chamfer = 0.5 * (near_p.mean() + near_g.mean())
-    return _summary(thresholds, hit_p.mean(axis=1), hit_g.mean(axis=1), chamfer)
+    p_ord = _subset(p_ord, max_points, rng)
+    g_ord = _subset(g_ord, max_points, rng)
+    total, done = len(p_ord) + len(g_ord), 0
+
+    def step(n: int) -> None:
+        nonlocal done
+        done += n
+        progress(done, total)
+
+    tick = None if progress is None else step
+    # Each direction is reduced to its means at once: its arrays go before the next.
+    rates, near = [], []
+    for q_pts, q_tan, q_ord, tree, tref in ((p_pts, p_tan, p_ord, g_tree, g_tan),
+                                            (g_pts, g_tan, g_ord, p_tree, p_tan)):  # fmt: skip
+        hit, nearest = _match(q_pts, q_tan, q_ord, tree, tref, thresholds, workers, tick)
+        rates.append(hit.mean(axis=1))
+        near.append(nearest.mean())
+        del hit, nearest
+    return _summary(thresholds, rates[0], rates[1], 0.5 * (near[0] + near[1]))
 
 
 # --------------------------------------------------------------------------- reference

@@ -15,7 +15,6 @@ from recon.metrics import (
     footprint_radius,
     metric_keys,
     point_tangents,
-    points,
     reference_scores,
     scores,
     view_metrics,
@@ -38,8 +37,8 @@ def _line(n: int = 100) -> np.ndarray:
     return np.arange(n)[:, None] * np.array([MM, 0.0, 0.0])
 
 
-def _assert_same(fast: dict, ref: dict) -> None:
-    assert list(fast) == list(ref) == metric_keys()
+def _assert_same(fast: dict, ref: dict, thresholds=THRESHOLDS) -> None:
+    assert list(fast) == list(ref) == metric_keys(thresholds)
     for k in fast:
         if k == "chamfer_mm":
             assert fast[k] == pytest.approx(ref[k], rel=1e-12, abs=1e-12)
@@ -137,10 +136,7 @@ def _random_set(rng, strands: int, box: float):
 
 
 @pytest.mark.parametrize("seed", range(6))
-def test_equals_brute_force_on_random_sets(seed, monkeypatch):
-    balls = []
-    real_ball = points._ball
-    monkeypatch.setattr(points, "_ball", lambda q, *a: balls.append(len(q)) or real_ball(q, *a))
+def test_equals_brute_force_on_random_sets(seed):
     rng = np.random.default_rng(seed)
     box = (4.0, 8.0, 15.0)[seed % 3]
     pred, gt = _random_set(rng, 120, box), _random_set(rng, 90, box)
@@ -148,7 +144,6 @@ def test_equals_brute_force_on_random_sets(seed, monkeypatch):
     _assert_same(fast, ref)
     vals = [fast[f"precision_{t}"] for t in TAGS]
     assert 0.0 < vals[0] < vals[1] <= vals[2] and vals[0] < 1.0  # a mix of hits and misses
-    assert sum(balls) > 0 or box > 10  # in the denser boxes some points need the ball query
     # float32 ragged curves from the shared helper, also with quantised points
     a, b = random_curves(rng, 40, extras=False), random_curves(rng, 30, extras=False)
     _assert_same(scores(a, b), reference_scores(a, b))
@@ -157,19 +152,90 @@ def test_equals_brute_force_on_random_sets(seed, monkeypatch):
     _assert_same(scores(pred, gt), reference_scores(pred, gt))
 
 
-def test_match_beyond_the_k_nearest_needs_the_ball_query():
-    # 40 gt points within 1 mm of the query point, all at 90 degrees to it, and
-    # one parallel gt strand 1.9 mm away: only the ball query can find it.
+def _near_duplicates(rng, groom: list, copies: int, spread: float, jitter: float) -> list:
+    """``copies`` of every strand of ``groom`` sharing its root, each bent away by
+    up to ``spread`` mm at the tip, plus ``jitter`` mm of noise per point (0: none):
+    the crowded, nearly coincident points of a densified groom."""
+    out = []
+    for s in groom:
+        ramp = np.linspace(0.0, 1.0, len(s))[:, None]
+        for _ in range(copies):
+            c = s + ramp * rng.normal(0.0, spread * MM, size=3)
+            out.append(c + rng.normal(0.0, jitter * MM, size=c.shape) if jitter else c)
+    return out
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize(
+    "thresholds", [THRESHOLDS, ((1.0, 10.0),), ((0.5, 80.0), (6.0, 3.0), (2.0, 45.0))]
+)
+def test_equals_brute_force_on_near_duplicate_grooms(seed, thresholds):
+    # A groom of crowded near-duplicate strands against a copy of it moved by
+    # about 1 mm per strand, or by 1 mm per point (which scrambles the tangents
+    # among hundreds of neighbours: the case that needs the most of them).
+    rng = np.random.default_rng(seed)
+    base = _random_set(rng, 12, 3.0)
+    gt = _near_duplicates(rng, base, 6, 0.3, 0.0)
+    moved = [s + rng.normal(0.0, 1.0 * MM / np.sqrt(3), size=3) for s in gt]
+    jittered = [s + rng.normal(0.0, 1.0 * MM / np.sqrt(3), size=s.shape) for s in gt]
+    for pred in (moved, jittered, _near_duplicates(rng, base, 4, 0.3, 0.05)):
+        _assert_same(scores(pred, gt, thresholds=thresholds),
+                     reference_scores(pred, gt, thresholds=thresholds), thresholds)  # fmt: skip
+    # identical points: every distance 0 (and coincident roots)
+    s = scores(gt, gt, thresholds=thresholds)
+    _assert_same(s, reference_scores(gt, gt, thresholds=thresholds), thresholds)
+    assert s["chamfer_mm"] == 0.0
+
+
+def test_match_beyond_many_nearest_neighbours():
+    # 3000 gt points within 1 mm of the query point, all at 90 degrees to it,
+    # and one parallel gt strand 1.9 mm away: only a search past all 3000 finds it.
     rng = np.random.default_rng(3)
     pred = [np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]) * MM]
-    crowd = [np.array([c, c + [0.0, 0.0, 0.3 * MM]]) for c in rng.uniform(-0.4, 0.4, (40, 3)) * MM]
+    centres = rng.uniform(-0.4, 0.4, (1500, 3)) * MM
+    crowd = [np.array([c, c + [0.0, 0.0, 0.3 * MM]]) for c in centres]
     far = np.array([[0.0, 1.9, 0.0], [1.0, 1.9, 0.0]]) * MM
     gt = [*crowd, far]
-    assert len(crowd) > max(points._TIERS)
     s = scores(pred, gt)
     assert s["precision_2mm_20deg"] == 1.0
     assert scores(pred, crowd)["precision_4mm_40deg"] == 0.0
     _assert_same(s, reference_scores(pred, gt))
+
+
+def test_memory_does_not_grow_with_crowding():
+    # Each of 200 query points has 6000 neighbours within 1 mm and none in its
+    # direction, so it must see all of them. Returned by the ball query in one
+    # go, they took 170 MB here (GBs on two 150K-strand grooms 1 mm apart);
+    # gathered in batches of a fixed size they take about 70 MB whatever the crowd.
+    import tracemalloc
+
+    rng = np.random.default_rng(0)
+    centres = rng.uniform(-0.5, 0.5, (3000, 3)) * MM
+    crowd = [np.array([c, c + [0.0, 0.0, 0.2 * MM]]) for c in centres]
+    pred = [np.array([c, c + [0.2 * MM, 0.0, 0.0]]) for c in centres[:100]]
+    tracemalloc.start()
+    try:
+        s = scores(pred, crowd, workers=1)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert s["precision_4mm_40deg"] == 0.0
+    assert peak < 110e6, peak
+
+
+def test_progress_counts_every_query_point(groom):
+    g = groom[::5]
+    pred = g + np.float32(1.5 * MM)
+    calls = []
+    s = scores(pred, g, progress=lambda done, total: calls.append((done, total)))
+    assert s == scores(pred, g)
+    total = 2 * g.shape[0] * g.shape[1]
+    assert calls[-1] == (total, total) and all(t == total for _, t in calls)
+    done = [d for d, _ in calls]
+    assert done == sorted(set(done))  # rising
+    calls.clear()
+    scores(pred, g, max_points=1000, progress=lambda done, total: calls.append((done, total)))
+    assert calls[-1] == (2000, 2000)
 
 
 def test_strand_order_does_not_matter(groom):
