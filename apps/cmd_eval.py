@@ -3,9 +3,15 @@ point-wise precision/recall/F1 and Chamfer distance of a reconstructed groom."""
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from pathlib import Path
 
 from prior import GroomfitError
+
+_RESAMPLE_BLOCK = 1 << 20
+"""Points (in or out) per block of strands that ``eval recon`` resamples at once."""
+PROGRESS_DELAY_S = 3.0
+"""Seconds of scoring before ``eval recon`` shows its progress bar (short runs print nothing)."""
 
 
 def add_parser(sub) -> None:
@@ -67,6 +73,11 @@ def add_parser(sub) -> None:
     )
     r.add_argument("--seed", type=int, default=0, help="seed of --max-points (default 0)")
     r.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    r.add_argument(
+        "--quiet", action="store_true",
+        help="no progress bar (by default one shows on stderr once scoring takes more than "
+        f"{PROGRESS_DELAY_S:g} s; stdout holds only the metrics either way)",
+    )  # fmt: skip
     r.set_defaults(run=run_recon)
 
 
@@ -118,7 +129,6 @@ def _upsampler_metrics(per_category: int) -> dict:
 
 def run_recon(args) -> int:
     from prior.formats import read_curves
-    from prior.strands import resample_polylines
     from recon.metrics import scores
 
     if args.resample == 1 or args.resample < 0:
@@ -127,7 +137,7 @@ def run_recon(args) -> int:
     for name, path in (("pred", args.pred), ("gt", args.gt)):
         curves = read_curves(path)
         if args.resample:
-            groom = resample_polylines(curves.points, curves.counts, args.resample)[0]
+            groom = _resampled(curves, args.resample)
         elif (curves.counts < 2).any():
             raise GroomfitError(f"{path}: strands with fewer than 2 vertices; use --resample")
         else:
@@ -135,9 +145,65 @@ def run_recon(args) -> int:
         grooms.append(groom)
         sizes[f"{name}_strands"] = len(curves)
         sizes[f"{name}_points"] = len(curves) * args.resample or len(curves.points)
-    metrics = {**scores(*grooms, max_points=args.max_points, seed=args.seed), **sizes}
-    _report(metrics, args.json)
+        del curves  # before reading the next file
+    with _progress_bar(args.quiet) as progress:
+        found = scores(*grooms, max_points=args.max_points, seed=args.seed, progress=progress)
+    _report({**found, **sizes}, args.json)
     return 0
+
+
+def _resampled(curves, num_points: int):
+    """``(N, num_points, 3)`` float64: every strand resampled by arc length, a
+    block of strands at a time (at once, 150K strands took 2.5 GB of temporaries).
+
+    Each block gets :func:`prior.strands.resample_polylines` of its own, which
+    lays its polylines end to end on one arc-length axis: the points differ from
+    one call on the whole groom by rounding only (at most 5e-11 m on the demo's
+    150K strands, far below float32 rounding at the scale of a head)."""
+    import numpy as np
+
+    from prior.strands import resample_polylines
+
+    counts = np.asarray(curves.counts, dtype=np.int64)
+    ends = np.cumsum(counts)
+    out = np.empty((len(counts), num_points, 3))
+    per_block = max(1, _RESAMPLE_BLOCK // num_points)  # strands, by the points out
+    s = 0
+    while s < len(counts):
+        first = ends[s] - counts[s]  # and by the vertices in
+        e = min(s + per_block, int(np.searchsorted(ends, first + _RESAMPLE_BLOCK, "right")))
+        e = max(e, s + 1)
+        vertices = curves.points[first : ends[e - 1]]
+        out[s:e] = resample_polylines(vertices, counts[s:e], num_points)[0]
+        s = e
+    return out
+
+
+@contextmanager
+def _progress_bar(quiet: bool):
+    """A ``progress(done, total)`` callback for :func:`recon.metrics.scores` that
+    draws a tqdm bar (points scored, rate, ETA) on stderr, as the other long
+    commands do, once scoring has taken ``PROGRESS_DELAY_S``; None when ``quiet``."""
+    if quiet:
+        yield None
+        return
+    import sys
+
+    from tqdm import tqdm
+
+    tty = sys.stderr.isatty()
+    # Not a terminal (a log file): an update every 30 s rather than a redrawn bar.
+    bar = tqdm(desc="scoring", unit="pt", unit_scale=True, file=sys.stderr,
+               delay=PROGRESS_DELAY_S, mininterval=0.5 if tty else 30.0)  # fmt: skip
+
+    def progress(done: int, total: int) -> None:
+        bar.total = total
+        bar.update(done - bar.n)
+
+    try:
+        yield progress
+    finally:
+        bar.close()
 
 
 def _report(metrics: dict, as_json: bool) -> None:

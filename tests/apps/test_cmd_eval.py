@@ -14,7 +14,7 @@ from prior.synth import generate
 from prior.weights import WEIGHTS_DIR
 from recon.metrics import metric_keys, scores
 from tests.apps.conftest import cli
-from tests.conftest import run_cli
+from tests.conftest import random_curves, run_cli
 
 MM = 1e-3
 shipped = pytest.mark.skipif(
@@ -93,6 +93,7 @@ def test_cli_eval_recon(tmp_path, groom, capsys):
     write_curves(pred, Strands(torch.from_numpy(shifted)).to_curves())
     r = run_cli("eval", "recon", str(pred), str(gt), "--json")
     assert r.returncode == 0, r.stderr
+    assert r.stderr == ""  # a short scoring shows no progress
     out = json.loads(r.stdout)
     assert set(metric_keys()) <= set(out)
     assert out["pred_strands"] == len(g[::2]) and out["gt_points"] == len(g) * 100
@@ -106,6 +107,59 @@ def test_cli_eval_recon(tmp_path, groom, capsys):
     stored = json.loads(capsys.readouterr().out)
     assert {k: stored[k] for k in metric_keys()} == scores(read_curves(pred), read_curves(gt))
     assert stored["recall_4mm_40deg"] == out["recall_4mm_40deg"]
+
+
+def test_cli_eval_recon_progress_on_stderr_only(tmp_path, groom, capsys, monkeypatch):
+    from tqdm import tqdm
+
+    import apps.cmd_eval
+
+    g = groom[::4]
+    gt, pred = tmp_path / "gt.data", tmp_path / "pred.data"
+    write_curves(gt, Strands(torch.from_numpy(g)).to_curves())
+    write_curves(pred, Strands(torch.from_numpy(g + np.float32(1.5 * MM))).to_curves())
+    # as if scoring took longer than the delay: the bar shows, on stderr only
+    monkeypatch.setattr(apps.cmd_eval, "PROGRESS_DELAY_S", 0.0)
+    assert cli("eval", "recon", pred, gt, "--json") == 0
+    captured = capsys.readouterr()
+    out = json.loads(captured.out)
+    total = out["pred_points"] + out["gt_points"]
+    size = tqdm.format_sizeof(total)
+    assert "scoring: 100%" in captured.err and f"{size}/{size}" in captured.err
+    assert cli("eval", "recon", pred, gt, "--json", "--quiet") == 0
+    captured = capsys.readouterr()
+    assert captured.err == "" and json.loads(captured.out) == out
+    # --max-points: the bar counts the points actually scored
+    assert cli("eval", "recon", pred, gt, "--max-points", 3000) == 0
+    assert "6.00k/6.00k" in capsys.readouterr().err
+
+
+def test_cli_eval_recon_resamples_in_blocks(tmp_path, groom, capsys, monkeypatch):
+    import apps.cmd_eval
+    from prior.strands import resample_polylines
+
+    # ragged strands of 2 to 39 vertices, resampled a few strands at a time
+    rng = np.random.default_rng(0)
+    curves = random_curves(rng, 300, extras=False)
+    path = tmp_path / "ragged.data"
+    write_curves(path, curves)
+    curves = read_curves(path)
+    whole = resample_polylines(curves.points, curves.counts, 50)[0]
+    monkeypatch.setattr(apps.cmd_eval, "_RESAMPLE_BLOCK", 1000)
+    blocks = apps.cmd_eval._resampled(curves, 50)
+    assert blocks.shape == whole.shape and blocks.dtype == np.float64
+    np.testing.assert_allclose(blocks, whole, rtol=0, atol=1e-12)
+    few = resample_polylines(curves.points, curves.counts, 5)[0]  # blocks bound by vertices in
+    np.testing.assert_allclose(apps.cmd_eval._resampled(curves, 5), few, rtol=0, atol=1e-12)
+    shifted = Curves(curves.points + np.float32(1.0 * MM), curves.counts)
+    write_curves(tmp_path / "shifted.data", shifted)
+    assert cli("eval", "recon", tmp_path / "shifted.data", path, "--resample", 50, "--json") == 0
+    out = json.loads(capsys.readouterr().out)
+    # the scores of the grooms resampled whole
+    c = read_curves(tmp_path / "shifted.data")
+    expect = scores(resample_polylines(c.points, c.counts, 50)[0], whole)
+    for k in metric_keys():
+        assert out[k] == pytest.approx(expect[k], rel=1e-12), k
 
 
 def test_cli_eval_recon_bad_input_exits_2(tmp_path, capsys):
