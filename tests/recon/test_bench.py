@@ -27,6 +27,9 @@ from recon.metrics import metric_keys, scores
 from recon.render import RenderConfig, random_similarity
 
 TINY = RenderConfig(views=3, size=64, supersample=1)
+POINTS = 20_000
+"""Query points per direction of the bench's scores: the exact scores of the mean
+groom's 2.6M points took ~10 s a time."""
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +38,8 @@ def bench_run(tmp_path_factory):
     root = tmp_path_factory.mktemp("bench")
     scene = BenchScene("tiny_bob", "bob", 2_000_000, roots=120)
     start = time.perf_counter()
-    res = run_bench(root, ["mean"], None, TINY, scene_specs=(scene,), progress=False)
+    res = run_bench(root, ["mean"], None, TINY, scene_specs=(scene,), max_points=POINTS,
+                    progress=False)  # fmt: skip
     return root, res, time.perf_counter() - start
 
 
@@ -48,7 +52,7 @@ def test_bench_runs_methods_in_their_own_process_and_scores(bench_run):
     work = run_dir(root, "tiny_bob", "mean")
     pred = read_curves(work / "pred.ply")
     gt = read_curves(next((root / "tiny_bob" / "gt").glob("groom.*")))
-    assert {k: row[k] for k in metric_keys()} == scores(pred, gt)
+    assert {k: row[k] for k in metric_keys()} == scores(pred, gt, max_points=POINTS)
     assert row["messiness_rel_mm"] == pytest.approx(messiness_mm(pred) - messiness_mm(gt))
     assert 0 < row["chamfer_mm"] < 100  # the mean hairstyle sits on the head
     # seconds and peak memory are the worker's own, as it measured them
@@ -58,12 +62,15 @@ def test_bench_runs_methods_in_their_own_process_and_scores(bench_run):
     assert res["methods"]["mean"] == row
     table = results_markdown(res, "# t")
     assert "| tiny_bob | mean |" in table and "| **mean** | **mean** |" in table
-    # the render is cached: a second run does not re-render
+    # the render is cached: a second run does not re-render; with reuse it scores the
+    # finished prediction again instead of rerunning the method
     stamp = root / "tiny_bob" / "images" / "view_000.png"
-    before = stamp.stat().st_mtime_ns
+    before = stamp.stat().st_mtime_ns, (work / "pred.ply").stat().st_mtime_ns
     scene = BenchScene("tiny_bob", "bob", 2_000_000, roots=120)
-    run_bench(root, ["mean"], None, TINY, scene_specs=(scene,), progress=False)
-    assert stamp.stat().st_mtime_ns == before
+    again = run_bench(root, ["mean"], None, TINY, scene_specs=(scene,), max_points=POINTS,
+                      progress=False, reuse=True)  # fmt: skip
+    assert (stamp.stat().st_mtime_ns, (work / "pred.ply").stat().st_mtime_ns) == before
+    assert again == res
 
 
 @pytest.mark.skipif(not Path("/proc/self/status").is_file(), reason="reads /proc/self/status")
