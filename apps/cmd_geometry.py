@@ -21,6 +21,9 @@ _SETTINGS = (
     ("patch_radius", int, "radius of the photo cue's patches, px"),
     ("photo_views", int, "neighbouring views each view's patches are compared with"),
     ("min_photo", float, "mean normalised cross-correlation in [-1, 1] a point's patches need"),
+    ("confirm_views", int, "neighbouring views that must have found a point at the same depth "
+     "(0: no check)"),
+    ("confirm_mm", float, "how close that point must be, mm"),
 )  # fmt: skip
 
 
@@ -108,9 +111,9 @@ def _truth_scores(path: Path, geo, align, views, head) -> dict:
 
     from prior.formats import read_curves
     from recon.geometry.files import export_matrix, to_frame
-    from recon.geometry.score import line_scores, visible_points
+    from recon.geometry.score import dense_truth, line_scores, visible_points
 
-    gt = read_curves(path)
+    gt = dense_truth(read_curves(path))
     points, tangents = to_frame(geo.points, geo.tangents, export_matrix(align, "capture"))
     head_verts = align.to_capture(np.asarray(head.mesh.vertices))
     visible = visible_points(gt.points, [v.camera for v in views], head_verts, head.mesh.faces)

@@ -100,6 +100,43 @@ def resample_polylines(
     return lerp(points), vals
 
 
+def resample_by_spacing(points: np.ndarray, counts: np.ndarray, spacing: float,
+                        max_points: int = 2000) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Resample ragged polylines by arc length so that no two successive points
+    are more than ``spacing`` apart (and at most ``max_points`` per polyline).
+
+    For comparing grooms as point sets whatever their vertex counts: a file
+    that stores a strand as 20 vertices 13 mm apart describes the same curve as
+    one with 300 (a metric at 3 mm must see the curve, not the vertices).
+
+    Args:
+        points: ``(P, 3)`` concatenated vertices; ``counts (N,)`` per polyline.
+        spacing: the largest gap (units of ``points``), > 0.
+
+    Returns:
+        ``(P', 3)`` float64 points and ``(N,)`` counts (each >= 2; roots and tips kept).
+    """
+    points, counts = _checked_polylines(points, counts)
+    if not spacing > 0:
+        raise ValueError("spacing must be > 0")
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+    seg = np.linalg.norm(np.diff(points, axis=0), axis=1) if len(points) > 1 else np.zeros(0)
+    seg = np.concatenate([seg, [0.0]])
+    seg[starts + counts - 1] = 0.0  # no length across the seam to the next polyline
+    length = np.add.reduceat(seg, starts) if len(counts) else np.zeros(0)
+    need = np.clip(np.ceil(length / spacing).astype(np.int64) + 1, 2, max_points)
+    out = [None] * len(counts)
+    for n in np.unique(need):
+        pick = np.flatnonzero(need == n)
+        sub = np.concatenate([np.arange(starts[i], starts[i] + counts[i]) for i in pick])
+        res, _ = resample_polylines(points[sub], counts[pick], int(n))
+        for j, i in enumerate(pick):
+            out[i] = res[j]
+    if not out:
+        return np.zeros((0, 3)), np.zeros(0, dtype=np.int64)
+    return np.concatenate(out), need
+
+
 def catmull_rom_polylines(
     points: np.ndarray,
     counts: np.ndarray,

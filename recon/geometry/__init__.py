@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from prior import GroomfitError
+from recon.geometry.fusion import consistent, depth_map
 from recon.geometry.lines import LineViews, RaySearch, fuse, line_points
 from recon.geometry.photo import PhotoView, neighbours
 from recon.geometry.volume import ViewData, Volume, hair_volume, surface_depth, surface_voxels
@@ -54,6 +55,10 @@ class GeometryConfig:
             each view's patches are compared with.
         min_photo: the mean normalised cross-correlation in [-1, 1] a point's
             patches need (photo cue).
+        confirm_views: neighbouring views (of the ``photo_views``) that must
+            have found a point at the same depth (0: no check);
+            :mod:`recon.geometry.fusion`.
+        confirm_mm: how close (mm, along the neighbour's ray) that point must be.
     """
 
     voxel_mm: float = 2.0
@@ -71,15 +76,18 @@ class GeometryConfig:
     patch_radius: int = 3
     photo_views: int = 4
     min_photo: float = 0.2
+    confirm_views: int = 1
+    confirm_mm: float = 2.0
 
     def __post_init__(self) -> None:
-        positive = ("voxel_mm", "depth_range_mm", "depth_step_mm", "max_angle_deg", "fuse_mm")
+        positive = ("voxel_mm", "depth_range_mm", "depth_step_mm", "max_angle_deg", "fuse_mm",
+                    "confirm_mm")  # fmt: skip
         for name in positive:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
                 raise GroomfitError(f"geometry: {name} must be a positive number, not {value!r}")
         integers = (("k", 0), ("min_views", 1), ("stride", 1), ("min_inliers", 2), ("patch_radius", 1),
-                    ("photo_views", 1))  # fmt: skip
+                    ("photo_views", 1), ("confirm_views", 0))  # fmt: skip
         for name, least in integers:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < least:
@@ -95,6 +103,11 @@ class GeometryConfig:
         if self.depth_cue not in DEPTH_CUES:
             raise GroomfitError(
                 f"geometry: depth_cue must be one of {', '.join(DEPTH_CUES)}, not {self.depth_cue!r}"
+            )
+        if self.confirm_views > self.photo_views:
+            raise GroomfitError(
+                f"geometry: confirm_views ({self.confirm_views}) cannot exceed photo_views "
+                f"({self.photo_views})"
             )
         if self.max_angle_deg >= 90:
             raise GroomfitError("geometry: max_angle_deg must be below 90")
@@ -136,6 +149,19 @@ def _box(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Where hair can be: the head's bounds grown by 20 cm, 60 cm downwards."""
     lo, hi = vertices.min(axis=0), vertices.max(axis=0)
     return lo - np.array([0.2, 0.6, 0.2]), hi + np.array([0.2, 0.2, 0.2])
+
+
+def _confirmed(found: list[tuple], cams, cfg: GeometryConfig) -> list[tuple]:
+    """Each view's points that ``cfg.confirm_views`` of its neighbours confirm
+    (:func:`recon.geometry.fusion.consistent`)."""
+    maps = [depth_map(c, f[0], cfg.stride) for c, f in zip(cams, found, strict=True)]
+    out = []
+    for i, f in enumerate(found):
+        near = neighbours(cams, i, cfg.photo_views, 80.0)
+        keep = consistent(f[0], [(cams[j], maps[j]) for j in near], cfg.confirm_mm / 1000,
+                          cfg.confirm_views)  # fmt: skip
+        out.append(tuple(x[keep] for x in f))
+    return out
 
 
 def hair_geometry(views, orients, alignment, head, config: GeometryConfig | None = None,
@@ -202,6 +228,9 @@ def hair_geometry(views, orients, alignment, head, config: GeometryConfig | None
         )
         found.append(line_points(i, lviews, search, photos))
         say(f"lines: view {i + 1}/{len(lviews)}, {len(found[-1][0])} points")
+    if cfg.confirm_views > 0:
+        found = _confirmed(found, cams, cfg)
+        say(f"lines: {sum(len(f[0]) for f in found)} points confirmed by other views")
     pts, tan, conf, inl, photo = (torch.cat([f[j] for f in found]) for j in range(5))
     good = conf >= cfg.min_confidence
     pts, tan, conf, inl, photo = pts[good], tan[good], conf[good], inl[good], photo[good]

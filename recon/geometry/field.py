@@ -3,14 +3,17 @@
 :class:`GeometryTerms` turns a :class:`recon.geometry.HairGeometry` into two
 differentiable penalties on strand points (fit frame, metres):
 
-* :meth:`GeometryTerms.line`: a strand point that some view sees in front
-  should lie on the line field and run along it. Each point is matched to the
-  line point nearest to it (looked up in a voxel grid of nearest-point indices,
-  precomputed once; the match is not differentiated) and scored by its
-  distance to that point's *line* (it may slide along the strand) and the sine²
-  of the angle between its segment and the line's tangent, both under the
-  Geman-McClure kernel ``r² / (r² + σ²)``: points far from every line point
-  (hair the views did not reconstruct, a wrong match) feel no pull.
+* :meth:`GeometryTerms.line`: every line point should be explained by a
+  strand: the strand point nearest to it (a k-d tree of the current points,
+  rebuilt per call; the match is not differentiated) should lie on the line
+  point's *line* (it may slide along the strand) under the Cauchy kernel
+  ``log(1 + r² / σ²)`` (its pull decays as ``1 / r``: a strand a centimetre
+  off still moves, a wrong line point cannot dominate), and run along its
+  tangent (the sine² of the angle, bounded as ``s / (s + 0.1)`` and counted
+  only near the line). Only the nearest strand answers each line point, so
+  the hair beneath the surface is left to the other terms: pulling every
+  strand point to its nearest line point would flatten the groom onto its
+  outer layer.
 * :meth:`GeometryTerms.outside`: the distance (mm, Huber: squared within one
   voxel, linear beyond, like the 2D outside term) of a point outside the hair
   volume, read trilinearly from the volume's distance transform. A stray
@@ -38,10 +41,13 @@ class GeometryTerms:
         geometry: the capture's :class:`recon.geometry.HairGeometry` (fit frame).
         sigma: the robust kernel's scale (metres) for the distance to a line;
             the angle term uses ``sin² = 0.1`` (18°) as its scale.
-        device: where the lookup tables live.
+        max_lines: line points used (every k-th), bounding each call's k-d
+            tree queries.
+        device: where the tables live.
     """
 
-    def __init__(self, geometry, sigma: float = 0.002, device="cpu") -> None:
+    def __init__(self, geometry, sigma: float = 0.002, max_lines: int = 20000,
+                 device="cpu") -> None:  # fmt: skip
         from scipy.ndimage import distance_transform_edt
 
         vol = geometry.volume
@@ -60,56 +66,38 @@ class GeometryTerms:
         occ[tuple(cells[ok].T)] = True
         outside = distance_transform_edt(~occ) * self.voxel
         self.outside_grid = torch.as_tensor(outside, dtype=torch.float32, device=device)
-        # nearest line point of every cell: the most confident point in a cell
-        # represents it, the distance transform's indices spread it
-        pts = np.asarray(geometry.points, np.float64)
-        tan = np.asarray(geometry.tangents, np.float64)
-        order = np.argsort(-np.asarray(geometry.confidence), kind="stable")
-        cell = np.round((pts[order] - self.origin) / self.voxel).astype(int)
-        inside = ((cell >= 0) & (cell < shape)).all(1)
-        order, cell = order[inside], cell[inside]
-        owner = np.full(self.shape, -1, dtype=np.int64)
-        flat = np.ravel_multi_index(tuple(cell.T), self.shape)
-        _, first = np.unique(flat, return_index=True)
-        owner.reshape(-1)[flat[first]] = order[first]
-        self.count = int(len(first))
-        if self.count:
-            near = distance_transform_edt(owner < 0, return_distances=False, return_indices=True)
-            nearest = owner[tuple(near)]
-        else:
-            nearest = np.zeros(self.shape, dtype=np.int64)
-        self.nearest = torch.as_tensor(nearest.reshape(-1), device=device)
-        self.points = torch.as_tensor(pts, dtype=torch.float32, device=device)
-        self.tangents = torch.as_tensor(tan, dtype=torch.float32, device=device)
+        # at most max_lines line points: every k-th, spread over the whole field
+        order = np.arange(0, len(geometry.points), max(1, -(-len(geometry.points) // max_lines)))
+        self.points = torch.as_tensor(geometry.points[order], dtype=torch.float32, device=device)
+        self.tangents = torch.as_tensor(geometry.tangents[order], dtype=torch.float32,
+                                        device=device)  # fmt: skip
         self.lo = torch.as_tensor(lo, dtype=torch.float32, device=device)
         self.hi = torch.as_tensor(hi, dtype=torch.float32, device=device)
 
-    def _cells(self, x: torch.Tensor) -> torch.Tensor:
-        """Flat index of the grid cell nearest to each of ``x (N, 3)``."""
-        origin = torch.as_tensor(self.origin, dtype=x.dtype, device=x.device)
-        ijk = torch.round((x.detach() - origin) / self.voxel).long()
-        shape = torch.as_tensor(self.shape, device=x.device)
-        ijk = torch.minimum(ijk.clamp(min=0), shape - 1)
-        return (ijk[:, 0] * self.shape[1] + ijk[:, 1]) * self.shape[2] + ijk[:, 2]
-
     def line(self, points: torch.Tensor, directions: torch.Tensor) -> torch.Tensor:
-        """Mean robust line-field penalty in [0, 2) of ``points (N, 3)`` with unit
-        segment ``directions (N, 3)`` (undirected); 0 for no point or no line.
+        """Mean robust penalty (>= 0) over the line points of the strand point
+        nearest to each: ``points (N, 3)`` with unit segment ``directions (N, 3)``
+        (undirected); 0 for no point or no line.
 
-        The angle term is weighted by the point's closeness to its line point,
-        held fixed in the gradient: a badly turned segment is turned, never
-        pushed away from the line to escape the weight."""
-        if not len(points) or not self.count:
+        The angle term is weighted by the match's closeness, held fixed in the
+        gradient: a badly turned segment is turned, never pushed away from the
+        line to escape the weight."""
+        from scipy.spatial import cKDTree
+
+        if not len(points) or not len(self.points):
             return points.sum() * 0.0
-        j = self.nearest[self._cells(points)]
-        q, n = self.points[j].to(points.dtype), self.tangents[j].to(points.dtype)
-        r = points - q
+        tree = cKDTree(points.detach().cpu().double().numpy())
+        _, i = tree.query(self.points.cpu().double().numpy())
+        i = torch.as_tensor(i, device=points.device)
+        x, d = points[i], directions[i]
+        q, n = self.points.to(points.dtype), self.tangents.to(points.dtype)
+        r = x - q
         perp = r - (r * n).sum(-1, keepdim=True) * n
         d2 = perp.square().sum(-1)
         s2 = self.sigma**2
-        sin2 = (1 - (directions * n).sum(-1).square()).clamp(min=0)
+        sin2 = (1 - (d * n).sum(-1).square()).clamp(min=0)
         close = s2 / (r.detach().square().sum(-1) + s2)  # the angle counts near the line only
-        return (d2 / (d2 + s2) + close * sin2 / (sin2 + 0.1)).mean()
+        return (torch.log1p(d2 / s2) + close * sin2 / (sin2 + 0.1)).mean()
 
     def outside(self, points: torch.Tensor) -> torch.Tensor:
         """Mean Huber distance (mm; quadratic up to one voxel) of ``points (N, 3)``

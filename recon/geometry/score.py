@@ -1,6 +1,7 @@
 """The line field against a ground-truth groom: precision, and how much of the
 visible hair surface it covers.
 
+The truth is first resampled to 1 mm between points (:func:`dense_truth`).
 The *visible surface* of a groom is the set of its points that some view sees
 in front: within ``layer`` (3 mm, the middle distance threshold) of the
 nearest groom point in their 2-pixel cell of that view
@@ -16,7 +17,21 @@ import torch
 from recon.metrics.points import THRESHOLDS, oriented_scores, point_tangents
 from recon.project import head_depth, visibility
 
-__all__ = ["line_scores", "visible_points"]
+__all__ = ["TRUTH_SPACING", "dense_truth", "line_scores", "visible_points"]
+
+TRUTH_SPACING = 0.001
+"""Metres between the points of the truth's strands when the line field is scored."""
+
+
+def dense_truth(gt, spacing: float = TRUTH_SPACING):
+    """``gt`` (:class:`prior.strands.Curves`) resampled by arc length so that its
+    points are at most ``spacing`` apart: the line field samples the strands'
+    curves, and a file's vertices may be centimetres apart (harolongo stores
+    its strands as 21 vertices 13 mm apart)."""
+    from prior.strands import Curves, resample_by_spacing
+
+    points, counts = resample_by_spacing(gt.points, gt.counts, spacing)
+    return Curves(points, counts)
 
 
 @torch.no_grad()

@@ -142,3 +142,23 @@ def test_volume_file_round_trip_and_frame(tmp_path):
 def test_config_rejects_bad_settings(kwargs):
     with pytest.raises(GroomfitError):
         GeometryConfig(**kwargs)
+
+
+def test_fusion_keeps_depths_a_neighbour_confirms():
+    from recon.geometry.fusion import consistent, depth_map
+
+    cams = orbit_cameras(8, 256, target=(0.0, 0.0, 0.0))  # ~1.5 mm pixels
+    rng = np.random.default_rng(1)
+    surface = torch.tensor(rng.uniform(-0.05, 0.05, (100, 3)), dtype=torch.float32)
+    # view 1 found these points; view 0 found the same ones, half of them 6 mm deeper
+    other = depth_map(cams[1], surface, stride=1)
+    assert torch.isfinite(other).sum() > 90 and torch.isinf(other).any()
+    ray = surface - torch.as_tensor(cams[0].center, dtype=torch.float32)
+    ray = ray / ray.norm(dim=1, keepdim=True)
+    found = surface.clone()
+    found[::2] += 0.006 * ray[::2]
+    # every point of view 1 lands on its own depth map; the moved ones do not,
+    # except the few that another point hides (the nearest depth wins)
+    ok = consistent(found, [(cams[1], other)], tolerance=0.002, min_views=1)
+    assert float(ok[1::2].float().mean()) > 0.9 and float(ok[::2].float().mean()) < 0.2
+    assert not consistent(found, [(cams[1], other)], 0.002, min_views=2).any()
