@@ -10,11 +10,17 @@ import numpy as np
 from tests.apps.conftest import FAST, cli
 
 
-def test_cli_demo_reconstructs_and_scores_in_the_head_frame(capture, tmp_path, capsys):
+def test_cli_demo_reconstructs_and_scores_in_the_head_frame(capture, tmp_path, capsys,
+                                                            monkeypatch):  # fmt: skip
+    import apps.cmd_demo
+
+    assert apps.cmd_demo.SCORE_POINTS == 300_000  # as README says
+    # fewer query points here: three 300K-point estimates were a third of the test
+    monkeypatch.setattr(apps.cmd_demo, "SCORE_POINTS", 20_000)
     out = tmp_path / "demo"
     assert cli("demo", "--capture", capture, "-o", out, "--json", *FAST) == 0
     s = json.loads(capsys.readouterr().out)
-    assert s["score_points"] == 300_000
+    assert s["score_points"] == 20_000
     # the scores are those of the groom and the truth in the template frame, in mm
     from prior.formats import read_curves
     from prior.strands import resample_polylines
