@@ -141,10 +141,19 @@ class ObjectiveConfig:
         metavar="N"))  # fmt: skip
     coverage_pixels: int = field(default=800, metadata=_help(
         "mask pixels sampled per view", metavar="N"))  # fmt: skip
+    # off by default until it helps every bench scene (benchmarks/GEOMETRY_FIT.md)
+    geometry: bool = field(default=False, metadata=_help(
+        "stage 1b: the multi-view hair geometry (volume, 3D line field, out/geometry/) "
+        "and its 3D terms in every later stage"))  # fmt: skip
+    line_weight: float = field(default=1.0, metadata=_help(
+        "seen strand points off the 3D line field (Cauchy kernel, 2 mm)"))  # fmt: skip
+    volume_weight: float = field(default=0.01, metadata=_help(
+        "strand points outside the hair volume, per mm²"))  # fmt: skip
 
     def validate(self) -> ObjectiveConfig:
         _nonnegative(self, "orientation_weight", "outside_weight", "coverage_weight",
-                     "penetration_weight", "anchor_weight", "candidate_coverage_weight")  # fmt: skip
+                     "penetration_weight", "anchor_weight", "candidate_coverage_weight",
+                     "line_weight", "volume_weight")  # fmt: skip
         if not 1 <= self.point_stride <= 33:
             raise GroomfitError("point stride must be 1..33")
         if self.interpolate < 0 or self.coverage_pixels < 1:

@@ -61,7 +61,7 @@ from recon.run_folder import RunFolder
 
 __all__ = ["STAGES", "FitResult", "reconstruct"]
 
-STAGES = ("load", "align", "hairstyle", "strands", "densify", "dense_fit", "export")
+STAGES = ("load", "align", "geometry", "hairstyle", "strands", "densify", "dense_fit", "export")
 
 
 @dataclass
@@ -178,7 +178,16 @@ def _reconstruct(capture_dir, out_dir, cfg: FitConfig, resume, overwrite, progre
     if not run.done("align"):
         run.finish("align", t0, alignment={"method": align.method, "cost": float(align.cost)})
     head = prior.head
-    objective = stages.objective(views, orients, align, head, cfg, device)
+    t0, geo = time.perf_counter(), None  # (1b)
+    if cfg.objective.geometry:
+        folder.claim("geometry")
+        geo = stages.geometry(views, orients, align, head, out, run, cfg.run.export_frame)
+        if not run.done("geometry"):
+            summary = {"points": len(geo.points), "voxels": int(geo.volume.occupied.sum())}
+            run.finish("geometry", t0, geometry=summary)
+    elif not run.done("geometry"):
+        run.finish("geometry", t0, skipped="--no-geometry", geometry=None)
+    objective = stages.objective(views, orients, align, head, cfg, device, geo)
 
     u = None  # (2)
     if prior.hairstyle_size > 0:
@@ -286,6 +295,7 @@ def _metrics(state: dict, cfg: FitConfig, strands: int, guides: int, align) -> d
         "pruned_guides": state.get("pruned_guides", 0),
         "export_frame": cfg.run.export_frame,
         "alignment": {**state.get("alignment", {}), "scale": float(align.scale)},
+        "geometry": state.get("geometry"),
         "hairstyle_candidates": state.get("hairstyle_candidates"),
         "final_terms": state.get("final_terms"),
         "densify": state.get("densify"),

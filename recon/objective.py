@@ -3,7 +3,10 @@
 Per view ``v`` (:mod:`recon.losses`): orientation of the front layer of
 strands against the measured orientation field, outside-the-mask distance of
 every point the head does not hide, coverage of the mask; combined over views
-by :func:`recon.losses.robust_view_mean`; plus the head penetration penalty.
+by :func:`recon.losses.robust_view_mean`; plus the head penetration penalty
+and, with the capture's multi-view geometry (:mod:`recon.geometry.field`),
+the 3D terms: every point of the line field explained by its nearest strand,
+every strand point inside the hair volume. They hold the depth that the 2D terms leave free.
 The prior's own terms are added by the stages (:mod:`recon.stages`).
 """
 
@@ -88,12 +91,16 @@ class Objective:
             multiplied by it before projection (see :class:`recon.align.HeadAlignment`).
         sdf: the template head's :class:`prior.sdf.SDFGrid`.
         cfg: weights and sampling.
+        geometry: the capture's :class:`recon.geometry.field.GeometryTerms`
+            (fitting frame), or None for the 2D terms alone.
     """
 
     def __init__(
-        self, views: list[ViewMaps], scale: torch.Tensor, sdf, cfg: ObjectiveConfig
-    ) -> None:
+        self, views: list[ViewMaps], scale: torch.Tensor, sdf, cfg: ObjectiveConfig,
+        geometry=None,
+    ) -> None:  # fmt: skip
         self.views, self.scale, self.sdf, self.cfg = views, scale, sdf, cfg
+        self.geometry = geometry
         self._interp: tuple[bytes, BilinearGuides] | None = None
         self.index = torch.arange(0, 100, cfg.point_stride)
         if self.index[-1] != 99:
@@ -158,9 +165,23 @@ class Objective:
         pen = penetration_loss(self.sdf(pts[:, 1:].reshape(-1, 3)))
         total = image + cfg.penetration_weight * pen
         terms = dict(sums, image=float(image.detach()), penetration=float(pen.detach()))
+        if self.geometry is not None:
+            line, volume = self.geometry_terms(fit_pts)
+            total = total + cfg.line_weight * line + cfg.volume_weight * volume
+            terms.update(line=float(line.detach()), volume=float(volume.detach()))
         terms["view_losses"] = [round(float(x), 5) for x in losses.detach()]
         terms["view_weights"] = [round(float(x), 4) for x in weights]
         return total, terms
+
+    def geometry_terms(self, pts: torch.Tensor):
+        """``(line, volume)`` of ``pts (n, l, 3)`` (fitting frame): the line
+        field against the strands' segment midpoints, the volume against every
+        point (:class:`recon.geometry.field.GeometryTerms`)."""
+        seg = pts[:, 1:] - pts[:, :-1]
+        mid = 0.5 * (pts[:, 1:] + pts[:, :-1])
+        direction = seg / seg.norm(dim=-1, keepdim=True).clamp(min=1e-9)
+        line = self.geometry.line(mid.reshape(-1, 3), direction.reshape(-1, 3))
+        return line, self.geometry.outside(pts.reshape(-1, 3))
 
 
 def candidate_score(objective: Objective, strands: torch.Tensor, present: torch.Tensor) -> float:

@@ -23,7 +23,7 @@ from prior.formats.common import atomic_output, write_bytes_atomic
 
 __all__ = ["CHECKPOINT_VERSION", "Checkpoints", "RunState", "optimise"]
 
-CHECKPOINT_VERSION = 3  # 3: the config as nested parts (recon.config)
+CHECKPOINT_VERSION = 4  # 3: the config as nested parts (recon.config); 4: the geometry stage
 
 LossFn = Callable[[torch.Tensor, int], tuple[torch.Tensor, dict]]
 """``loss_fn(param, step) -> (loss, terms)``."""

@@ -23,12 +23,12 @@ __all__ = ["MANIFEST", "OUTPUTS", "RunFolder"]
 MANIFEST = "groomfit-run.json"
 
 OUTPUTS = (
-    "checkpoints", "orient", "report", "head_transform.json", "groom.data", "groom.usd",
+    "checkpoints", "orient", "report", "geometry", "head_transform.json", "groom.data", "groom.usd",
     "groom.abc", "guides.usd", "codes.safetensors", "metrics.json", "report.html", "demo.json",
 )  # fmt: skip
 """Every name a run may write in its folder (the folders first)."""
 
-_FOLDERS = ("checkpoints", "orient", "report")
+_FOLDERS = ("checkpoints", "orient", "report", "geometry")
 
 
 class RunFolder:

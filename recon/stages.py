@@ -37,6 +37,7 @@ __all__ = [
     "export",
     "fit_hairstyle",
     "fit_strands",
+    "geometry",
     "hairstyle_candidates",
     "load_views",
     "objective",
@@ -128,6 +129,41 @@ def alignment(capture, out: Path, seed: int, *, reuse: bool = False):
     return result
 
 
+def geometry(views, orients, align, head, out: Path, run: RunState, frame: str):
+    """Stage 1b: the capture's hair volume and 3D line field
+    (:func:`recon.geometry.hair_geometry`, fit frame), written to
+    ``out/geometry/`` (``lines.ply`` and ``volume.npz`` in the export
+    ``frame``) and checkpointed; a finished stage is read back."""
+    from recon.geometry import HairGeometry, hair_geometry
+    from recon.geometry.files import export_matrix, save_volume, to_frame, write_lines
+    from recon.geometry.volume import Volume
+
+    shapes = {"points": (-1, 3), "tangents": (-1, 3), "confidence": (-1,), "inliers": (-1,), "photo": (-1,),
+              "occupied": (-1, -1, -1), "origin": (3,), "voxel": (1,)}  # fmt: skip
+    saved = run.ckpt.load_tensors("geometry", shapes) if run.done("geometry") else None
+    if saved is not None:
+        volume = Volume(saved["occupied"].bool().numpy(), saved["origin"].double().numpy(),
+                        float(saved["voxel"][0]))  # fmt: skip
+        return HairGeometry(saved["points"].numpy(), saved["tangents"].numpy(),
+                            saved["confidence"].numpy(), saved["inliers"].numpy(),
+                            saved["photo"].numpy(), volume)  # fmt: skip
+    geo = hair_geometry(views, orients, align, head, progress=lambda m: run.log(f"[geometry] {m}"))
+    folder = Path(out) / "geometry"
+    folder.mkdir(parents=True, exist_ok=True)
+    matrix = export_matrix(align, frame)
+    write_lines(folder / "lines.ply", *to_frame(geo.points, geo.tangents, matrix))
+    save_volume(folder / "volume.npz", geo.volume, matrix)
+    run.ckpt.save_tensors("geometry", {
+        "points": torch.from_numpy(geo.points), "tangents": torch.from_numpy(geo.tangents),
+        "confidence": torch.from_numpy(geo.confidence), "photo": torch.from_numpy(geo.photo),
+        "inliers": torch.from_numpy(np.asarray(geo.inliers, np.int64)),
+        "occupied": torch.from_numpy(geo.volume.occupied.astype(np.uint8)),
+        "origin": torch.from_numpy(np.asarray(geo.volume.origin, np.float64)),
+        "voxel": torch.tensor([geo.volume.voxel], dtype=torch.float64),
+    })  # fmt: skip
+    return geo
+
+
 def view_maps(
     views, orients, align, head, cfg: ObjectiveConfig, seed: int, device
 ) -> list[ViewMaps]:
@@ -166,11 +202,16 @@ def view_maps(
     return maps
 
 
-def objective(views, orients, align, head, cfg: FitConfig, device="cpu") -> Objective:
-    """The fit's :class:`recon.objective.Objective` over ``views``."""
+def objective(views, orients, align, head, cfg: FitConfig, device="cpu",
+              geometry=None) -> Objective:  # fmt: skip
+    """The fit's :class:`recon.objective.Objective` over ``views``, with the 3D
+    terms of ``geometry`` (a :class:`recon.geometry.HairGeometry`) when given."""
+    from recon.geometry.field import GeometryTerms
+
     maps = view_maps(views, orients, align, head, cfg.objective, cfg.run.seed, device)
     scale = torch.as_tensor(align.per_axis_scale, dtype=torch.float32, device=device)
-    return Objective(maps, scale, head.sdf.to(device), cfg.objective)
+    terms = None if geometry is None else GeometryTerms(geometry, device=device)
+    return Objective(maps, scale, head.sdf.to(device), cfg.objective, terms)
 
 
 # ----------------------------------------------------------------------------- (2) hairstyle

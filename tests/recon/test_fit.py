@@ -81,8 +81,12 @@ def test_groom_is_in_the_capture_frame(full_run, capture):
 
 
 def test_resume_after_an_interrupt_equals_an_uninterrupted_run(capture, tmp_path):
-    cfg = _tiny_config()
+    # with the geometry stage: its checkpoint is read back, not recomputed
+    cfg = _tiny_config(geometry=True)
     a = reconstruct(capture, tmp_path / "a", cfg, progress=False)
+    assert (tmp_path / "a" / "geometry" / "lines.ply").is_file()
+    assert a.metrics["geometry"]["points"] > 0 and a.metrics["geometry"]["voxels"] > 0
+    assert {"line", "volume"} <= set(a.metrics["final_terms"])
 
     def stop(stage, step):
         if stage == "strands" and step == 5:
@@ -103,6 +107,9 @@ def test_resume_after_an_interrupt_equals_an_uninterrupted_run(capture, tmp_path
         tmp_path / "b" / "groom.data"
     ).read_bytes()
     assert a.metrics["history"] == b.metrics["history"]
+    assert (tmp_path / "a" / "geometry" / "lines.ply").read_bytes() == (
+        tmp_path / "b" / "geometry" / "lines.ply"
+    ).read_bytes()
 
 
 def test_prior_free_and_hairstyle_only_modes(capture, tmp_path):

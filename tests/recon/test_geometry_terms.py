@@ -87,23 +87,25 @@ def _line_geometry():
     return _geometry(pts, tan, occ, (-0.039, -0.010, -0.010), 0.002)
 
 
-def test_line_term_is_the_robust_distance_to_the_line():
+def test_line_term_explains_each_line_point_by_its_nearest_strand():
     terms = GeometryTerms(_line_geometry(), sigma=0.002)
-    x = torch.tensor([[0.0103, 0.0, 0.0]])
-    d = torch.tensor([[1.0, 0.0, 0.0]])
-    assert float(terms.line(x, d)) < 1e-6  # on the line, along it: sliding costs nothing
-    off = torch.tensor([[0.0103, 0.003, 0.0]])
-    expect = 0.003**2 / (0.003**2 + 0.002**2)
-    angle_free = float(terms.line(off, d))
-    assert abs(angle_free - expect) < 1e-5
-    # across the line costs more, and more near it than far from it
-    across = torch.tensor([[0.0, 1.0, 0.0]])
-    assert float(terms.line(x, across)) > 0.5
-    assert float(terms.line(off, across)) - angle_free < float(terms.line(x, across))
-    # the gradient pulls a point towards the line
-    p = off.clone().requires_grad_(True)
-    terms.line(p, d).backward()
-    assert float(p.grad[0, 1]) > 0 and abs(float(p.grad[0, 0])) < 1e-6
+    xs = torch.arange(-0.03, 0.0301, 0.0005)
+    strand = torch.stack([xs, 0 * xs, 0 * xs], 1)
+    along = torch.tensor([[1.0, 0.0, 0.0]]).expand_as(strand)
+    assert float(terms.line(strand, along)) < 1e-6
+    # 3 mm off (sliding along the line costs nothing): the Cauchy kernel of 3 mm
+    off = strand + torch.tensor([0.0, 0.003, 0.0])
+    assert abs(float(terms.line(off, along)) - np.log1p(0.003**2 / 0.002**2)) < 1e-5
+    # on the line but across it: the bounded angle term, 1 / 1.1
+    across = torch.tensor([[0.0, 1.0, 0.0]]).expand_as(strand)
+    assert abs(float(terms.line(strand, across)) - 1 / 1.1) < 1e-4
+    # only the nearest strand answers: a second strand 5 mm away feels nothing,
+    # and the gradient pulls the answering one onto the line
+    both = torch.cat([off, strand + torch.tensor([0.0, 0.008, 0.0])]).requires_grad_(True)
+    terms.line(both, torch.cat([along, along])).backward()
+    g = both.grad
+    assert float(g[len(off) :].abs().max()) == 0.0
+    assert float(g[: len(off), 1].min()) >= 0 and float(g[: len(off), 1].sum()) > 0
 
 
 def test_geometry_terms_gradcheck():
@@ -111,7 +113,8 @@ def test_geometry_terms_gradcheck():
     x = torch.tensor([[0.0104, 0.0021, -0.0013], [-0.0052, -0.0017, 0.0009]],
                      dtype=torch.float64, requires_grad=True)  # fmt: skip
     d = torch.nn.functional.normalize(torch.tensor([[1.0, 0.2, 0.1], [0.9, -0.3, 0.2]],
-                                                   dtype=torch.float64), dim=1).requires_grad_()  # fmt: skip
+                                                   dtype=torch.float64), dim=1)  # fmt: skip
+    d.requires_grad_()
     assert torch.autograd.gradcheck(lambda e: terms.line(x.detach(), e), (d,))
     # in the points, with directions along the line (the angle's proximity
     # weight is held fixed by design: a bad angle must not push a point away)
