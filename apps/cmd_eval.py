@@ -191,10 +191,11 @@ def _progress_bar(quiet: bool):
 
     from tqdm import tqdm
 
-    tty = sys.stderr.isatty()
-    # Not a terminal (a log file): an update every 30 s rather than a redrawn bar.
+    # Not a terminal (a log file): an update every 30 s or so rather than a
+    # redrawn bar (maxinterval: tqdm's monitor thread would redraw every 10 s).
+    every = 0.5 if sys.stderr.isatty() else 30.0
     bar = tqdm(desc="scoring", unit="pt", unit_scale=True, file=sys.stderr,
-               delay=PROGRESS_DELAY_S, mininterval=0.5 if tty else 30.0)  # fmt: skip
+               delay=PROGRESS_DELAY_S, mininterval=every, maxinterval=max(10.0, every))  # fmt: skip
 
     def progress(done: int, total: int) -> None:
         bar.total = total
