@@ -138,15 +138,17 @@ def geometry(views, orients, align, head, out: Path, run: RunState, frame: str):
     from recon.geometry.files import export_matrix, save_volume, to_frame, write_lines
     from recon.geometry.volume import Volume
 
-    shapes = {"points": (-1, 3), "tangents": (-1, 3), "confidence": (-1,), "inliers": (-1,), "photo": (-1,),
+    # not "photo": NaN (not checked finite) where the orientation cue picked the depth
+    shapes = {"points": (-1, 3), "tangents": (-1, 3), "confidence": (-1,), "inliers": (-1,),
               "occupied": (-1, -1, -1), "origin": (3,), "voxel": (1,)}  # fmt: skip
     saved = run.ckpt.load_tensors("geometry", shapes) if run.done("geometry") else None
     if saved is not None:
         volume = Volume(saved["occupied"].bool().numpy(), saved["origin"].double().numpy(),
                         float(saved["voxel"][0]))  # fmt: skip
+        photo = saved.get("photo", torch.full((len(saved["points"]),), float("nan")))
         return HairGeometry(saved["points"].numpy(), saved["tangents"].numpy(),
                             saved["confidence"].numpy(), saved["inliers"].numpy(),
-                            saved["photo"].numpy(), volume)  # fmt: skip
+                            photo.numpy(), volume)  # fmt: skip
     geo = hair_geometry(views, orients, align, head, progress=lambda m: run.log(f"[geometry] {m}"))
     folder = Path(out) / "geometry"
     folder.mkdir(parents=True, exist_ok=True)
