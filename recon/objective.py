@@ -6,7 +6,7 @@ every point the head does not hide, coverage of the mask; combined over views
 by :func:`recon.losses.robust_view_mean`; plus the head penetration penalty
 and, with the capture's multi-view geometry (:mod:`recon.geometry.field`),
 the 3D terms: every point of the line field explained by its nearest strand,
-every strand point inside the hair volume. They hold the depth that the 2D terms leave free.
+every strand point inside the hair volume: depth evidence the 2D terms lack.
 The prior's own terms are added by the stages (:mod:`recon.stages`).
 """
 

@@ -20,7 +20,8 @@ differentiable penalties on strand points (fit frame, metres):
   strand far outside (a flyaway the masks missed, a wrong start) is pulled
   back at a bounded rate instead of dominating the fit.
 
-Together they fix the depth that the 2D terms leave free.
+Together they add the depth evidence the 2D terms lack (how much that helps:
+benchmarks/GEOMETRY_FIT.md).
 """
 
 from __future__ import annotations
