@@ -248,6 +248,8 @@ def line_points(index: int, views: list[LineViews], search: RaySearch,
     cam = src.data.camera
     others = [v for i, v in enumerate(views) if i != index]
     near = [i for i in search.neighbours if i != index]
+    if search.cue == "photo" and not near:  # no view close enough to compare patches with
+        return _no_points()
     h, w = src.theta.shape
     grid = np.zeros((h, w), dtype=bool)
     grid[search.stride // 2 :: search.stride, search.stride // 2 :: search.stride] = True
@@ -299,15 +301,14 @@ def line_points(index: int, views: list[LineViews], search: RaySearch,
         for lst, val in zip(out, (point, t, conf, inl.sum(-1), photo), strict=True):
             lst.append(val[keep])
     if not out[0]:
-        empty = torch.zeros(0, 3)
-        return (
-            empty,
-            empty.clone(),
-            torch.zeros(0),
-            torch.zeros(0, dtype=torch.long),
-            torch.zeros(0),
-        )
+        return _no_points()
     return tuple(torch.cat(x) for x in out)
+
+
+def _no_points() -> tuple[torch.Tensor, ...]:
+    """The empty result of :func:`line_points`."""
+    empty = torch.zeros(0, 3)
+    return empty, empty.clone(), torch.zeros(0), torch.zeros(0, dtype=torch.long), torch.zeros(0)
 
 
 def fuse(points: torch.Tensor, confidence: torch.Tensor, cell: float) -> torch.Tensor:

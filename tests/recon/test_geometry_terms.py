@@ -136,3 +136,18 @@ def test_volume_term_is_zero_inside_and_huber_outside():
     assert abs(near - 0.5) < 0.05  # 1 mm: 0.5 * 1²
     beyond = float(terms.outside(torch.tensor([[0.0, 0.5, 0.0]])))
     assert abs(beyond - 2 * (496 - 1)) < 4  # the grid border is within a voxel
+
+
+def test_a_view_without_neighbours_finds_no_photo_points():
+    from recon.geometry.lines import LineViews, RaySearch, line_points
+    from recon.geometry.volume import ViewData
+
+    cam = orbit_cameras(1, 32, target=(0.0, 0.0, 0.0))[0]
+    mask = np.ones((32, 32), dtype=bool)
+    view = LineViews.build(ViewData.build(cam, mask, np.full((32, 32), np.inf)),
+                           np.zeros((32, 32)), np.ones((32, 32)), np.full((32, 32), 0.7))  # fmt: skip
+    search = RaySearch(stride=4, offsets=np.array([0.0, 0.001]), max_angle_deg=10.0,
+                       min_views=2, min_conf=0.3, neighbours=())  # fmt: skip
+    photo = PhotoView.build(cam, np.zeros((32, 32, 3), np.uint8))
+    points, tangents, conf, inliers, score = line_points(0, [view], search, [photo])
+    assert points.shape == (0, 3) and len(score) == 0
