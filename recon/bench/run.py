@@ -95,11 +95,15 @@ def _chosen_scenes(scenes: list[str] | None, specs: tuple[BenchScene, ...]) -> l
 
 
 def _score(pred: Curves, gt: Curves, usage: dict, max_points: int | None) -> dict:
-    """The metrics of one run: :func:`recon.metrics.scores`, the messiness
-    difference to the truth, and the run's usage rounded to 3 decimals."""
+    """The metrics of one run: :func:`recon.metrics.scores` against the truth
+    resampled to 100 points per strand (as ``groomfit eval recon`` scores by
+    default: harolongo stores its strands as 21 vertices 13 mm apart, and a
+    point on the curve between two of them is no error at 3 mm), the
+    messiness difference to the truth, and the run's usage rounded to 3
+    decimals."""
     from recon.metrics import scores
 
-    metrics = scores(pred, gt, max_points=max_points)
+    metrics = scores(pred, strands_100(gt), max_points=max_points)
     metrics["messiness_rel_mm"] = messiness_mm(pred) - messiness_mm(gt)
     metrics.update({k: round(float(v), 3) for k, v in usage.items()})
     return metrics

@@ -154,3 +154,18 @@ def test_a_per_axis_scale_override_places_grooms_as_the_fit_does(tmp_path):
     m = np.asarray(data["matrix"])
     without = strands.reshape(-1, 3) @ m[:3, :3].T + m[:3, 3]
     assert np.abs(placed - without).max() > 1e-3  # the per-axis scale moved them
+
+
+def test_truth_is_scored_as_curves_not_as_its_stored_vertices():
+    from recon.bench.run import _score
+
+    # straight 10 cm strands 5 mm apart, stored as 3 vertices each (5 cm apart)
+    x = np.arange(20) * 0.005
+    t = np.linspace(0.0, 0.1, 100)
+    dense = np.stack([np.stack([np.full(100, xi), -t, np.zeros(100)], 1) for xi in x])
+    sparse = dense[:, [0, 50, 99]]
+    gt = Curves(sparse.reshape(-1, 3), np.full(len(x), 3))
+    pred = Curves(dense.reshape(-1, 3), np.full(len(x), 100))
+    assert scores(pred, gt)["precision_3mm_30deg"] < 0.2  # most points far from a vertex
+    m = _score(pred, gt, {"seconds": 1.23456}, None)
+    assert m["f1_3mm_30deg"] == pytest.approx(1.0) and m["seconds"] == 1.235
