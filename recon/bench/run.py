@@ -21,7 +21,15 @@ from prior.strands import Curves
 from recon.bench.methods import DEFAULT_METHODS, resolve_method
 from recon.bench.scenes import SCENES, BenchScene, build_scene, real_dev_dir
 
-__all__ = ["peak_rss_mb", "run_dir", "run_method", "run_bench", "messiness_mm", "strands_100"]
+__all__ = [
+    "peak_rss_mb",
+    "run_dir",
+    "run_method",
+    "run_bench",
+    "messiness_mm",
+    "score_run",
+    "strands_100",
+]
 
 
 def peak_rss_mb() -> float:
@@ -94,7 +102,7 @@ def _chosen_scenes(scenes: list[str] | None, specs: tuple[BenchScene, ...]) -> l
     return [s for s in specs if scenes is None or s.name in scenes]
 
 
-def _score(pred: Curves, gt: Curves, usage: dict, max_points: int | None) -> dict:
+def score_run(pred: Curves, gt: Curves, usage: dict, max_points: int | None) -> dict:
     """The metrics of one run: :func:`recon.metrics.scores` against the truth
     resampled to 100 points per strand (as ``groomfit eval recon`` scores by
     default: harolongo stores its strands as 21 vertices 13 mm apart, and a
@@ -156,7 +164,7 @@ def run_bench(
                 usage = json.loads((work / "result.json").read_text())
             else:
                 pred, usage = run_method(m, capture, work)
-            metrics = _score(pred, gt, usage, max_points)
+            metrics = score_run(pred, gt, usage, max_points)
             out["scenes"][scene.name][m] = metrics
             if progress:
                 print(

@@ -157,7 +157,7 @@ def test_a_per_axis_scale_override_places_grooms_as_the_fit_does(tmp_path):
 
 
 def test_truth_is_scored_as_curves_not_as_its_stored_vertices():
-    from recon.bench.run import _score
+    from recon.bench.run import score_run
 
     # straight 10 cm strands 5 mm apart, stored as 3 vertices each (5 cm apart)
     x = np.arange(20) * 0.005
@@ -167,5 +167,5 @@ def test_truth_is_scored_as_curves_not_as_its_stored_vertices():
     gt = Curves(sparse.reshape(-1, 3), np.full(len(x), 3))
     pred = Curves(dense.reshape(-1, 3), np.full(len(x), 100))
     assert scores(pred, gt)["precision_3mm_30deg"] < 0.2  # most points far from a vertex
-    m = _score(pred, gt, {"seconds": 1.23456}, None)
+    m = score_run(pred, gt, {"seconds": 1.23456}, None)
     assert m["f1_3mm_30deg"] == pytest.approx(1.0) and m["seconds"] == 1.235
