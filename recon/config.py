@@ -7,7 +7,8 @@
       objective  ObjectiveConfig  loss weights and how densely the losses sample
       steps      StepsConfig      the stage-2/3 searches, step counts and learning rates
       densify    DensifyConfig    stage 4: upsampling method and refinement (prior.refine)
-      dense      DenseFitConfig   stage 5, the optional dense fit (recon.dense_fit)
+      dense      DenseFitConfig   stage 5, the optional dense fit (recon.dense_fit), and 5b,
+                                  strands grown through the line field
 
 Every leaf field name is unique across the tree, so a leaf can be set by its
 name alone (:meth:`FitConfig.with_values`, :func:`preset_config`) and the
@@ -236,6 +237,9 @@ class DenseFitConfig:
         "Adam step of the field (cm), cosine decay to 0 over the steps"))  # fmt: skip
     dense_smooth_weight: float = field(default=0.03, metadata=_help(
         "the field's smoothness, per cm²"))  # fmt: skip
+    grow: bool = field(default=False, metadata=_help(
+        "stage 5b (needs --geometry): each strand or one grown from its root through the 3D "
+        "line field, whichever the line field confirms more"))  # fmt: skip
 
     def validate(self) -> DenseFitConfig:
         res = tuple(self.dense_resolution)
@@ -283,6 +287,8 @@ class FitConfig:
             raise GroomfitError(f"preset must be one of {', '.join(PRESETS)}, not {self.preset!r}")
         for part in (self.run, self.objective, self.steps, self.densify, self.dense):
             part.validate()
+        if self.dense.grow and not self.objective.geometry:
+            raise GroomfitError("--grow follows the 3D line field: it needs --geometry")
         return self
 
     def with_values(self, **values) -> FitConfig:

@@ -207,7 +207,7 @@ def _reconstruct(capture_dir, out_dir, cfg: FitConfig, resume, overwrite, progre
                    final_loss=round(float(final_total), 5))  # fmt: skip
 
     folder.claim("groom.data")
-    dense = _densify_and_fit(prior, guides, present, objective, align, cfg, run, out)  # (4, 5)
+    dense = _densify_and_fit(prior, guides, present, objective, align, geo, cfg, run, out)  # (4, 5)
 
     t0 = time.perf_counter()  # (6)
     folder.claim("groom.usd", "groom.abc", "guides.usd", "codes.safetensors", "metrics.json")
@@ -234,12 +234,14 @@ def _reconstruct(capture_dir, out_dir, cfg: FitConfig, resume, overwrite, progre
     return FitResult(out, paths, metrics, len(dense))
 
 
-def _densify_and_fit(prior, guides, present, objective, align, cfg: FitConfig, run: RunState,
-                     out: Path) -> np.ndarray:  # fmt: skip
-    """Stages 4 and 5: the dense groom ``(N, 100, 3)`` in the export frame, written
-    to ``groom.data``. With the dense fit on, stage 4 keeps its groom in
+def _densify_and_fit(prior, guides, present, objective, align, geo, cfg: FitConfig,
+                     run: RunState, out: Path) -> np.ndarray:  # fmt: skip
+    """Stages 4, 5 and 5b: the dense groom ``(N, 100, 3)`` in the export frame,
+    written to ``groom.data``. With the dense fit on, stage 4 keeps its groom in
     ``checkpoints/densified.safetensors`` and stage 5 writes ``groom.data``; a
-    finished stage is read back instead of redone."""
+    finished stage is read back instead of redone. With ``--grow`` the stage
+    that writes ``groom.data`` grows strands through the line field of ``geo``
+    first (:func:`recon.stages.grow_strands`)."""
     from prior.formats import read_curves, write_curves
     from recon.dense_fit import fit_dense, root_uv_of
 
@@ -263,7 +265,8 @@ def _densify_and_fit(prior, guides, present, objective, align, cfg: FitConfig, r
             densified = dense.points.float().cpu(), uv.float().cpu()
             run.ckpt.save_tensors("densified", {"points": densified[0], "root_uv": densified[1]})
         else:
-            dense_out = stages.to_output(dense.points.numpy(), align, cfg.run.export_frame)
+            grown = _grown(dense.points.numpy(), geo, prior.head, cfg, run)
+            dense_out = stages.to_output(grown, align, cfg.run.export_frame)
             write_curves(dense_path, stages.curves(dense_out.astype(np.float32)))
         run.finish("densify", t0, densify={k: v for k, v in report.items() if k != "config"})
         del dense  # ~180 MB; stage 5 holds its own reference
@@ -272,6 +275,7 @@ def _densify_and_fit(prior, guides, present, objective, align, cfg: FitConfig, r
     if densified is not None:
         moved, summary = fit_dense(*densified, objective, cfg, prior.head, run)
         del densified
+        moved = _grown(moved, geo, prior.head, cfg, run)
         dense_out = stages.to_output(moved, align, cfg.run.export_frame)
         del moved
         write_curves(dense_path, stages.curves(dense_out.astype(np.float32)))
@@ -281,6 +285,20 @@ def _densify_and_fit(prior, guides, present, objective, align, cfg: FitConfig, r
         why = "--dense-steps 0" if cfg.run.mode == "full" else f"{cfg.run.mode} mode"
         run.finish("dense_fit", t0, skipped=why, dense_fit=None)
     return dense_out
+
+
+def _grown(points: np.ndarray, geo, head, cfg: FitConfig, run: RunState) -> np.ndarray:
+    """``points (N, 100, 3)`` (fit frame) after stage 5b when ``--grow`` is on."""
+    if not cfg.dense.grow:
+        return points
+    t0 = time.perf_counter()
+    grown, summary = stages.grow_strands(points, geo, head,
+                                         penetration=cfg.densify.refine.penetration,
+                                         progress=lambda m: run.log(f"[grow] {m}"))  # fmt: skip
+    run.state["growth"] = {**summary, "seconds": round(time.perf_counter() - t0, 3)}
+    run.log(f"[grow] {summary['grown']} of {summary['strands']} strands grown through the "
+            f"line field")  # fmt: skip
+    return grown
 
 
 def _metrics(state: dict, cfg: FitConfig, strands: int, guides: int, align) -> dict:
@@ -296,6 +314,7 @@ def _metrics(state: dict, cfg: FitConfig, strands: int, guides: int, align) -> d
         "export_frame": cfg.run.export_frame,
         "alignment": {**state.get("alignment", {}), "scale": float(align.scale)},
         "geometry": state.get("geometry"),
+        "growth": state.get("growth"),
         "hairstyle_candidates": state.get("hairstyle_candidates"),
         "final_terms": state.get("final_terms"),
         "densify": state.get("densify"),

@@ -38,6 +38,7 @@ __all__ = [
     "fit_hairstyle",
     "fit_strands",
     "geometry",
+    "grow_strands",
     "hairstyle_candidates",
     "load_views",
     "objective",
@@ -212,7 +213,9 @@ def objective(views, orients, align, head, cfg: FitConfig, device="cpu",
 
     maps = view_maps(views, orients, align, head, cfg.objective, cfg.run.seed, device)
     scale = torch.as_tensor(align.per_axis_scale, dtype=torch.float32, device=device)
-    terms = None if geometry is None else GeometryTerms(geometry, device=device)
+    weights = cfg.objective.line_weight, cfg.objective.volume_weight
+    # without weight the terms would only cost time (the geometry may still serve --grow)
+    terms = None if geometry is None or not any(weights) else GeometryTerms(geometry, device=device)
     return Objective(maps, scale, head.sdf.to(device), cfg.objective, terms)
 
 
@@ -347,6 +350,54 @@ def densify(prior, guides: torch.Tensor, present: torch.Tensor, cfg: DensifyConf
 
 
 # ----------------------------------------------------------------------------- (6) export
+
+
+def grow_strands(points: np.ndarray, geo, head, *, penetration: bool = True,
+                 chunk: int = 20000, progress=None) -> tuple[np.ndarray, dict]:  # fmt: skip
+    """Stage 5b: each strand of ``points (N, 100, 3)`` (fit frame, metres) or
+    one grown from its root through the line field, whichever the line field
+    confirms more (:mod:`recon.geometry.growth`).
+
+    A grown strand starts along its fitted strand's first three segments and
+    is resampled to 100 points; one that enters the head (when ``penetration``)
+    is rejected: its fitted strand stays.
+    Returns the groom ``(N, 100, 3)`` float32 and a summary for metrics.json.
+    """
+    from scipy.spatial import cKDTree
+
+    from prior.refine import inside_vertices
+    from prior.strands import resample_polylines
+    from recon.geometry.growth import OrientationField, choose, grow
+
+    field = OrientationField(geo.volume, geo.points, geo.tangents)
+    lines, tangents = cKDTree(geo.points), geo.tangents.astype(np.float64)
+    lo, hi = geo.volume.bounds()
+    max_length = 2.0 * float(np.linalg.norm(hi - lo))  # no strand is longer inside the hair
+    out = np.array(points, dtype=np.float32, copy=True)
+    chosen = rejected = 0
+    for i in range(0, len(points), chunk):
+        part = torch.as_tensor(points[i : i + chunk], dtype=torch.float32)
+        grown = grow(field, part[:, 0], part[:, 3] - part[:, 0], max_length=max_length)
+        fitted = [p.astype(np.float64) for p in part.numpy()]
+        better = choose(fitted, grown, field, lines, tangents)
+        if not better.any():
+            continue
+        new = [g for g, b in zip(grown, better, strict=True) if b]
+        flat, _ = resample_polylines(np.concatenate(new), np.array([len(g) for g in new]), 100)
+        new = torch.as_tensor(flat, dtype=torch.float32).reshape(-1, 100, 3)
+        keep = torch.ones(len(new), dtype=torch.bool)
+        if penetration:  # bending a long grown strand out would swing its tip far away
+            keep = ~inside_vertices(new, head).any(1)
+        rejected += int((~keep).sum())
+        rows = i + np.flatnonzero(better)[keep.numpy()]
+        out[rows] = new[keep].numpy()
+        chosen += len(rows)
+        if progress:
+            progress(f"grown {min(i + chunk, len(points))}/{len(points)}, {chosen} chosen")
+    summary = {"strands": len(points), "grown": chosen,
+               "grown_fraction": round(chosen / max(len(points), 1), 4),
+               "rejected_penetrating": rejected}  # fmt: skip
+    return out, summary
 
 
 def to_output(points: np.ndarray, align, frame: str) -> np.ndarray:

@@ -81,11 +81,13 @@ def test_groom_is_in_the_capture_frame(full_run, capture):
 
 
 def test_resume_after_an_interrupt_equals_an_uninterrupted_run(capture, tmp_path):
-    # with the geometry stage: its checkpoint is read back, not recomputed
-    cfg = _tiny_config(geometry=True)
+    # with the geometry stage (its checkpoint is read back, not recomputed) and
+    # the strands grown through it
+    cfg = _tiny_config(geometry=True, grow=True)
     a = reconstruct(capture, tmp_path / "a", cfg, progress=False)
     assert (tmp_path / "a" / "geometry" / "lines.ply").is_file()
     assert a.metrics["geometry"]["points"] > 0 and a.metrics["geometry"]["voxels"] > 0
+    assert a.metrics["growth"]["strands"] == a.strands > 0
     assert {"line", "volume"} <= set(a.metrics["final_terms"])
 
     def stop(stage, step):
@@ -182,6 +184,8 @@ def test_bad_inputs(tmp_path, capture):
     assert not (tmp_path / "hn").exists()  # refused before the output folder was made
     with pytest.raises(GroomfitError, match="preset"):
         preset_config("slow")
+    with pytest.raises(GroomfitError, match="needs --geometry"):
+        preset_config("fast", grow=True)
     with pytest.raises(GroomfitError, match="unknown device"):
         _tiny_config(device="foo")
     with pytest.raises(GroomfitError, match="seed"):

@@ -1,0 +1,191 @@
+"""Strands grown through the hair volume along the 3D line field, and the
+choice, strand by strand, between a fitted strand and a grown one.
+
+The prior's strands end where its recipes end: on real hair they are too
+short and their inner layers run the prior's way, not the hair's. The line
+field (:mod:`recon.geometry.lines`) knows the strands' direction on the outer
+surface; this module carries it into the volume and follows it, as
+orientation-field hair capture does (strands traced from the scalp through a
+3D orientation volume until they leave the hair):
+
+* :class:`OrientationField`: an undirected direction per occupied voxel, the
+  structure tensor ``Σ w t tᵀ`` of the ``k`` nearest line points with weights
+  ``1 / (d² + voxel²)``: on the surface the local tangents, inside the hair
+  those of the nearest surface.
+* :func:`grow`: from each root along its start direction, ``step`` at a
+  time; each step turns half-way towards the field's principal direction (a
+  few power iterations of the tensor, seeded with the current direction, so
+  the sign carries over), and a strand stops once it has been outside the
+  volume for ``patience`` steps (its tip is trimmed back to its last point
+  inside).
+* :func:`evidence`: how much of a strand the line field confirms minus how
+  much it contradicts (millimetres): a point within ``radius`` of a line
+  point agrees when the tangents are within ``max_angle``, disagrees
+  otherwise; a point outside the volume disagrees. Unseen points count for
+  neither, so a strand is not rewarded for being short or penalised for
+  running through the unseen inside.
+* :func:`choose`: per strand the hypothesis with more evidence.
+
+Everything is in the fit frame (metres).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from prior import GroomfitError
+
+__all__ = ["OrientationField", "choose", "evidence", "grow"]
+
+_PAIRS = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))  # the tensor's 6 entries
+
+
+class OrientationField:
+    """Undirected strand directions on the hair volume's voxels.
+
+    Args:
+        volume: the :class:`recon.geometry.volume.Volume`.
+        points: ``(N, 3)`` line points; ``tangents (N, 3)`` unit, undirected.
+        k: line points averaged per voxel.
+    """
+
+    def __init__(self, volume, points: np.ndarray, tangents: np.ndarray, k: int = 16) -> None:
+        from scipy.spatial import cKDTree
+
+        points = np.asarray(points, np.float64).reshape(-1, 3)
+        tangents = np.asarray(tangents, np.float64).reshape(-1, 3)
+        if len(points) != len(tangents):
+            raise ValueError(f"{len(points)} line points but {len(tangents)} tangents")
+        if not len(points):
+            raise GroomfitError("no line points: the hair's direction is unknown")
+        self.occupied = torch.from_numpy(np.ascontiguousarray(volume.occupied))
+        self.origin = torch.as_tensor(volume.origin, dtype=torch.float32)
+        self.voxel = float(volume.voxel)
+        cells = np.argwhere(volume.occupied)
+        tree = cKDTree(points)
+        k = min(k, len(points))
+        tensors = np.zeros((*volume.occupied.shape, 6), np.float32)
+        for i in range(0, len(cells), 100_000):  # bounded memory
+            c = cells[i : i + 100_000]
+            d, j = tree.query(volume.centres(c), k=k, workers=-1)
+            d, j = d.reshape(len(c), k), j.reshape(len(c), k)
+            w = 1.0 / (d**2 + self.voxel**2)
+            w /= w.sum(1, keepdims=True)
+            t = tangents[j]  # (M, k, 3)
+            for e, (a, b) in enumerate(_PAIRS):
+                tensors[c[:, 0], c[:, 1], c[:, 2], e] = (w * t[..., a] * t[..., b]).sum(1)
+        self.tensors = torch.from_numpy(tensors)
+
+    def _cells(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        size = torch.as_tensor(self.occupied.shape)
+        i = torch.round((x.float() - self.origin) / self.voxel).long()
+        inside = ((i >= 0) & (i < size)).all(-1)
+        return i.clamp(torch.zeros(3, dtype=torch.long), size - 1), inside
+
+    def inside(self, x: torch.Tensor) -> torch.Tensor:
+        """``(N,)`` bool: ``x (N, 3)`` lies in an occupied voxel."""
+        i, ok = self._cells(x)
+        return ok & self.occupied[i[:, 0], i[:, 1], i[:, 2]]
+
+    def tensor(self, x: torch.Tensor) -> torch.Tensor:
+        """``(N, 3, 3)`` structure tensors at ``x (N, 3)`` (zero outside the volume)."""
+        i, _ = self._cells(x)
+        e = self.tensors[i[:, 0], i[:, 1], i[:, 2]] * self.inside(x)[:, None]
+        row0 = torch.stack([e[:, 0], e[:, 3], e[:, 4]], -1)
+        row1 = torch.stack([e[:, 3], e[:, 1], e[:, 5]], -1)
+        row2 = torch.stack([e[:, 4], e[:, 5], e[:, 2]], -1)
+        return torch.stack([row0, row1, row2], 1)
+
+
+def _unit(v: torch.Tensor) -> torch.Tensor:
+    return v / v.norm(dim=-1, keepdim=True).clamp(min=1e-12)
+
+
+def grow(field: OrientationField, roots: torch.Tensor, directions: torch.Tensor, *,
+         step: float = 0.002, max_length: float = 0.6, turn: float = 0.5,
+         patience: int = 3) -> list[np.ndarray]:  # fmt: skip
+    """Trace strands from ``roots (N, 3)`` along unit start ``directions (N, 3)``.
+
+    The first three steps turn only ``0.2`` of the way to the field, so a
+    strand leaves the scalp the way its root points. Returns N polylines
+    ``(L_i, 3)`` float64 (metres, ``L_i >= 2``) of points ``step`` apart,
+    ending at most ``max_length`` from the root along the strand.
+    """
+    if roots.ndim != 2 or roots.shape[-1] != 3 or directions.shape != roots.shape:
+        raise ValueError(f"roots and directions must be (N, 3), got {tuple(roots.shape)}, "
+                         f"{tuple(directions.shape)}")  # fmt: skip
+    if not (step > 0 and max_length > step and 0 <= turn <= 1 and patience >= 1):
+        raise ValueError("grow: need step > 0, max_length > step, 0 <= turn <= 1, patience >= 1")
+    x, d = roots.float().clone(), _unit(directions.float())
+    alive = torch.ones(len(x), dtype=torch.bool)
+    outside = torch.zeros(len(x), dtype=torch.long)
+    steps = torch.zeros(len(x), dtype=torch.long)  # steps taken by each strand
+    path = [x.clone()]
+    for k in range(int(max_length / step)):
+        if not alive.any():
+            break
+        t = field.tensor(x)
+        v = d
+        for _ in range(3):  # power iteration from the current direction keeps its sign
+            v = _unit(torch.einsum("nij,nj->ni", t, v))
+        known = t.abs().sum((1, 2)) > 0
+        v = torch.where(known[:, None], v, d)
+        v = torch.where((v * d).sum(-1, keepdim=True) < 0, -v, v)
+        w = turn if k >= 3 else 0.2
+        d = _unit((1 - w) * d + w * v)
+        outside = torch.where(field.inside(x), torch.zeros_like(outside), outside + 1)
+        alive &= outside < patience
+        x = torch.where(alive[:, None], x + step * d, x)
+        steps += alive.long()
+        path.append(x.clone())
+    path = torch.stack(path, 1)  # (N, S + 1, 3)
+    inside = field.inside(path.reshape(-1, 3)).reshape(path.shape[:2])
+    taken = torch.arange(path.shape[1])[None] <= steps[:, None]
+    # end at the last point inside the volume (at least the root and one step)
+    last = torch.where(inside & taken, torch.arange(path.shape[1])[None], 0).amax(1)
+    ends = (last + 1).clamp(min=2).numpy()
+    path = path.double().numpy()
+    return [p[:n] for p, n in zip(path, ends, strict=True)]
+
+
+def _point_weights(p: np.ndarray) -> np.ndarray:
+    """``(L,)`` the length (metres) each point of a polyline ``p (L, 3)`` stands for."""
+    seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    return 0.5 * (np.concatenate([seg, [0.0]]) + np.concatenate([[0.0], seg]))
+
+
+def evidence(strands: list[np.ndarray], field: OrientationField, lines, tangents: np.ndarray,
+             radius: float = 0.003, max_angle: float = 30.0) -> np.ndarray:  # fmt: skip
+    """``(N,)`` millimetres of each polyline ``(L_i, 3)`` the line field confirms
+    minus those it contradicts (module docstring).
+
+    Args:
+        lines: a ``scipy.spatial.cKDTree`` of the line points; ``tangents`` theirs.
+        radius: how near a line point a strand point must be to be seen (metres).
+        max_angle: the largest angle (degrees) between agreeing tangents.
+    """
+    if not strands:
+        return np.zeros(0)
+    counts = np.array([len(s) for s in strands])
+    if (counts < 2).any():
+        raise ValueError("every strand needs >= 2 points")
+    pts = np.concatenate(strands)
+    tan = np.concatenate([np.gradient(s, axis=0) for s in strands])
+    tan /= np.linalg.norm(tan, axis=1, keepdims=True).clip(min=1e-12)
+    w = np.concatenate([_point_weights(s) for s in strands]) * 1000
+    dist, j = lines.query(pts, distance_upper_bound=radius, workers=-1)
+    seen = np.isfinite(dist)
+    agree = np.zeros(len(pts), bool)
+    agree[seen] = np.abs((tan[seen] * tangents[j[seen]]).sum(1)) >= np.cos(np.radians(max_angle))
+    out = ~field.inside(torch.from_numpy(pts)).numpy()
+    score = w * ((agree & ~out).astype(np.float64) - ((seen & ~agree) | out))
+    return np.add.reduceat(score, np.concatenate([[0], np.cumsum(counts)[:-1]]))
+
+
+def choose(fitted: list[np.ndarray], grown: list[np.ndarray], field: OrientationField,
+           lines, tangents: np.ndarray) -> np.ndarray:  # fmt: skip
+    """``(N,)`` bool: the grown strand has more :func:`evidence` than the fitted one."""
+    if len(fitted) != len(grown):
+        raise ValueError(f"{len(fitted)} fitted strands but {len(grown)} grown")
+    return evidence(grown, field, lines, tangents) > evidence(fitted, field, lines, tangents)

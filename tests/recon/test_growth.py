@@ -1,0 +1,128 @@
+"""recon.geometry.growth and stage 5b (recon.stages.grow_strands): strands grown
+through the line field and the per-strand choice by evidence."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial import cKDTree
+
+from prior import GroomfitError
+from recon import stages
+from recon.geometry import HairGeometry
+from recon.geometry.growth import OrientationField, choose, evidence, grow
+from recon.geometry.volume import Volume
+
+VOXEL = 0.002
+
+
+def _box_volume() -> Volume:
+    """A 4 x 20 x 4 cm box of hair, voxel (0, 0, 0) at the origin."""
+    occ = np.ones((20, 100, 20), dtype=bool)
+    return Volume(occ, np.zeros(3), VOXEL)
+
+
+def _falling_lines(volume: Volume) -> tuple[np.ndarray, np.ndarray]:
+    """Line points on the box's x faces, every tangent vertical (undirected)."""
+    lo, hi = volume.bounds()
+    y, z = np.meshgrid(np.arange(lo[1], hi[1], 0.002), np.arange(lo[2], hi[2], 0.002))
+    pts = [np.stack([np.full(y.size, x), y.ravel(), z.ravel()], 1) for x in (lo[0], hi[0])]
+    pts = np.concatenate(pts)
+    sign = np.where(np.arange(len(pts)) % 2 == 0, 1.0, -1.0)  # undirected: either sign
+    return pts, np.stack([np.zeros(len(pts)), sign, np.zeros(len(pts))], 1)
+
+
+@pytest.fixture(scope="module")
+def box():
+    vol = _box_volume()
+    pts, tan = _falling_lines(vol)
+    return vol, pts, tan, OrientationField(vol, pts, tan)
+
+
+def test_field_carries_the_surface_direction_inside(box):
+    vol, _, _, field = box
+    inner = torch.tensor([[0.02, 0.1, 0.02], [0.01, 0.05, 0.03]])
+    t = field.tensor(inner)
+    assert torch.allclose(t[:, 1, 1], torch.ones(2), atol=1e-5)  # all weight on y y
+    assert t.abs().sum() == pytest.approx(2.0, abs=1e-4)
+    outside = torch.tensor([[0.02, -0.05, 0.02]])
+    assert not field.inside(outside).any() and field.tensor(outside).abs().sum() == 0
+    assert field.inside(inner).all()
+
+
+def test_grown_strands_follow_the_field_down_to_the_volume_edge(box):
+    vol, _, _, field = box
+    top = vol.bounds()[1][1]
+    roots = torch.tensor([[0.01, top - 0.001, 0.01], [0.03, top - 0.001, 0.02]])
+    # start 40 degrees off the field, pointing down: the strand turns to the field
+    start = torch.tensor([[np.sin(0.7), -np.cos(0.7), 0.0]] * 2)
+    strands = grow(field, roots, start, step=0.002, max_length=0.6)
+    assert len(strands) == 2
+    for s in strands:
+        steps = np.linalg.norm(np.diff(s, axis=0), axis=1)
+        np.testing.assert_allclose(steps, 0.002, rtol=1e-4)
+        end = s[-1] - s[-2]
+        assert abs(end[1]) / np.linalg.norm(end) > np.cos(np.radians(3))
+        # it stops at the bottom of the box (within the trimmed steps)
+        assert vol.bounds()[0][1] - 0.001 <= s[-1, 1] <= vol.bounds()[0][1] + 0.01
+        assert field.inside(torch.from_numpy(s)).all()
+    # the length is bounded by max_length
+    short = grow(field, roots, start, step=0.002, max_length=0.05)
+    assert all(len(s) <= 26 for s in short)
+
+
+def test_evidence_counts_confirmed_minus_contradicted_millimetres(box):
+    vol, pts, tan, field = box
+    lines = cKDTree(pts)
+    along = np.stack([np.full(51, 0.0005), np.linspace(0.15, 0.05, 51), np.full(51, 0.02)], 1)
+    across = np.stack([np.full(11, 0.0005), np.full(11, 0.1), np.linspace(0.01, 0.012, 11)], 1)
+    unseen = np.stack([np.full(51, 0.02), np.linspace(0.15, 0.05, 51), np.full(51, 0.02)], 1)
+    outside = unseen + np.array([0.0, 0.3, 0.0])  # above the box
+    e = evidence([along, across, unseen, outside], field, lines, tan)
+    assert e[0] == pytest.approx(100.0, abs=1e-6)  # 10 cm on the surface, along its lines
+    assert e[1] == pytest.approx(-2.0, abs=1e-6)  # 2 mm across them
+    assert e[2] == 0.0  # inside, no line point near: neither
+    assert e[3] == pytest.approx(-100.0, abs=1e-6)
+    assert choose([across, along], [along, across], field, lines, tan).tolist() == [True, False]
+    with pytest.raises(ValueError, match=">= 2 points"):
+        evidence([along[:1]], field, lines, tan)
+    with pytest.raises(ValueError, match="fitted"):
+        choose([along], [], field, lines, tan)
+
+
+def test_stage_5b_keeps_a_confirmed_strand_and_replaces_a_contradicted_one(box):
+    _, pts, tan, _ = box
+    vol = _box_volume()
+    vol.occupied[:, 45:50] = False  # a 1 cm gap across the box: growth stops there
+    top, bottom = vol.bounds()[1][1], vol.bounds()[0][1]
+    t = np.linspace(0, 1, 100)[:, None]
+    root = np.array([0.0005, top - 0.001, 0.02])
+    # along the surface's lines to the bottom: confirmed past the gap, which
+    # the grown strand cannot cross
+    down = root + t * np.array([0.0, bottom + 0.0015 - root[1], 0.0])
+    # from the same root, down the first 3 segments, then across the lines
+    bent = root + np.where(t < 0.03, t * np.array([0.0, -0.2, 0.0]),
+                           np.array([0.0, -0.006, 0.0]) + (t - 0.03) * np.array([0.0, 0.0, 0.04]))  # fmt: skip
+    geo = HairGeometry(pts.astype(np.float32), tan.astype(np.float32), np.ones(len(pts), np.float32),
+                       np.full(len(pts), 3), np.ones(len(pts), np.float32), vol)  # fmt: skip
+    groom = np.stack([down, bent]).astype(np.float32)
+    out, summary = stages.grow_strands(groom, geo, None, penetration=False)
+    assert out.shape == (2, 100, 3) and out.dtype == np.float32
+    np.testing.assert_array_equal(out[0], groom[0])  # confirmed: kept as it was
+    assert summary == {"strands": 2, "grown": 1, "grown_fraction": 0.5, "rejected_penetrating": 0}
+    grown = out[1]
+    np.testing.assert_allclose(grown[0], root, atol=1e-6)
+    assert np.ptp(grown[:, 2]) < 0.002 and 0.098 < grown[-1, 1] < 0.104  # stopped at the gap
+
+
+def test_bad_input(box):
+    vol, pts, tan, field = box
+    with pytest.raises(GroomfitError, match="no line points"):
+        OrientationField(vol, np.zeros((0, 3)), np.zeros((0, 3)))
+    with pytest.raises(ValueError, match="tangents"):
+        OrientationField(vol, pts, tan[:-1])
+    with pytest.raises(ValueError, match=r"\(N, 3\)"):
+        grow(field, torch.zeros(2, 3), torch.zeros(3, 3))
+    with pytest.raises(ValueError, match="step"):
+        grow(field, torch.zeros(1, 3), torch.ones(1, 3), step=0.0)
