@@ -24,7 +24,8 @@ orientation-field hair capture does (strands traced from the scalp through a
   otherwise; a point outside the volume disagrees. Unseen points count for
   neither, so a strand is not rewarded for being short or penalised for
   running through the unseen inside.
-* :func:`choose`: per strand the hypothesis with more evidence.
+* :func:`choose`: per strand the hypothesis with more evidence (a grown
+  strand only when the line field confirms some of it).
 
 Everything is in the fit frame (metres).
 """
@@ -185,7 +186,11 @@ def evidence(strands: list[np.ndarray], field: OrientationField, lines, tangents
 
 def choose(fitted: list[np.ndarray], grown: list[np.ndarray], field: OrientationField,
            lines, tangents: np.ndarray) -> np.ndarray:  # fmt: skip
-    """``(N,)`` bool: the grown strand has more :func:`evidence` than the fitted one."""
+    """``(N,)`` bool: the line field confirms the grown strand (positive
+    :func:`evidence`) and more than the fitted one. A grown strand that
+    stopped at once has no evidence and replaces nothing, however badly the
+    fitted one fares."""
     if len(fitted) != len(grown):
         raise ValueError(f"{len(fitted)} fitted strands but {len(grown)} grown")
-    return evidence(grown, field, lines, tangents) > evidence(fitted, field, lines, tangents)
+    confirmed = evidence(grown, field, lines, tangents)
+    return (confirmed > 0) & (confirmed > evidence(fitted, field, lines, tangents))

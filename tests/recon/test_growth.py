@@ -85,6 +85,8 @@ def test_evidence_counts_confirmed_minus_contradicted_millimetres(box):
     assert e[2] == 0.0  # inside, no line point near: neither
     assert e[3] == pytest.approx(-100.0, abs=1e-6)
     assert choose([across, along], [along, across], field, lines, tan).tolist() == [True, False]
+    # an unconfirmed grown strand (a stump) does not replace even a contradicted one
+    assert choose([across], [unseen[:2]], field, lines, tan).tolist() == [False]
     with pytest.raises(ValueError, match=">= 2 points"):
         evidence([along[:1]], field, lines, tan)
     with pytest.raises(ValueError, match="fitted"):
