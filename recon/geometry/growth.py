@@ -91,12 +91,17 @@ class OrientationField:
 
     def tensor(self, x: torch.Tensor) -> torch.Tensor:
         """``(N, 3, 3)`` structure tensors at ``x (N, 3)`` (zero outside the volume)."""
-        i, _ = self._cells(x)
-        e = self.tensors[i[:, 0], i[:, 1], i[:, 2]] * self.inside(x)[:, None]
+        return self.lookup(x)[0]
+
+    def lookup(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`tensor` and :meth:`inside` of ``x (N, 3)`` in one pass."""
+        i, ok = self._cells(x)
+        inside = ok & self.occupied[i[:, 0], i[:, 1], i[:, 2]]
+        e = self.tensors[i[:, 0], i[:, 1], i[:, 2]] * inside[:, None]
         row0 = torch.stack([e[:, 0], e[:, 3], e[:, 4]], -1)
         row1 = torch.stack([e[:, 3], e[:, 1], e[:, 5]], -1)
         row2 = torch.stack([e[:, 4], e[:, 5], e[:, 2]], -1)
-        return torch.stack([row0, row1, row2], 1)
+        return torch.stack([row0, row1, row2], 1), inside
 
 
 def _unit(v: torch.Tensor) -> torch.Tensor:
@@ -119,35 +124,31 @@ def grow(field: OrientationField, roots: torch.Tensor, directions: torch.Tensor,
     if not (step > 0 and max_length > step and 0 <= turn <= 1 and patience >= 1):
         raise ValueError("grow: need step > 0, max_length > step, 0 <= turn <= 1, patience >= 1")
     x, d = roots.float().clone(), _unit(directions.float())
-    alive = torch.ones(len(x), dtype=torch.bool)
+    cap = int(max_length / step)
+    path = x[:, None].repeat(1, cap + 1, 1)  # a strand that never moved stays a point
+    last = torch.zeros(len(x), dtype=torch.long)  # each strand's last point inside
     outside = torch.zeros(len(x), dtype=torch.long)
-    steps = torch.zeros(len(x), dtype=torch.long)  # steps taken by each strand
-    path = [x.clone()]
-    for k in range(int(max_length / step)):
-        if not alive.any():
+    act = torch.arange(len(x))  # the strands still growing
+    for k in range(cap + 1):
+        t, inside = field.lookup(x[act])  # at point k of the active strands
+        last[act[inside]] = k
+        outside[act] = torch.where(inside, 0, outside[act] + 1)
+        act, t = act[outside[act] < patience], t[outside[act] < patience]
+        if k == cap or not len(act):
             break
-        t = field.tensor(x)
-        v = d
+        da = d[act]
+        v = da
         for _ in range(3):  # power iteration from the current direction keeps its sign
             v = _unit(torch.einsum("nij,nj->ni", t, v))
-        known = t.abs().sum((1, 2)) > 0
-        v = torch.where(known[:, None], v, d)
-        v = torch.where((v * d).sum(-1, keepdim=True) < 0, -v, v)
+        v = torch.where((t.abs().sum((1, 2)) > 0)[:, None], v, da)
+        v = torch.where((v * da).sum(-1, keepdim=True) < 0, -v, v)
         w = turn if k >= 3 else 0.2
-        d = _unit((1 - w) * d + w * v)
-        outside = torch.where(field.inside(x), torch.zeros_like(outside), outside + 1)
-        alive &= outside < patience
-        x = torch.where(alive[:, None], x + step * d, x)
-        steps += alive.long()
-        path.append(x.clone())
-    path = torch.stack(path, 1)  # (N, S + 1, 3)
-    inside = field.inside(path.reshape(-1, 3)).reshape(path.shape[:2])
-    taken = torch.arange(path.shape[1])[None] <= steps[:, None]
+        d[act] = _unit((1 - w) * da + w * v)
+        x[act] = x[act] + step * d[act]
+        path[act, k + 1] = x[act]
     # end at the last point inside the volume (at least the root and one step)
-    last = torch.where(inside & taken, torch.arange(path.shape[1])[None], 0).amax(1)
     ends = (last + 1).clamp(min=2).numpy()
-    path = path.double().numpy()
-    return [p[:n] for p, n in zip(path, ends, strict=True)]
+    return [p[:n].astype(np.float64) for p, n in zip(path.numpy(), ends, strict=True)]
 
 
 def _point_weights(p: np.ndarray) -> np.ndarray:
