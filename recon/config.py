@@ -238,8 +238,9 @@ class DenseFitConfig:
     dense_smooth_weight: float = field(default=0.03, metadata=_help(
         "the field's smoothness, per cm²"))  # fmt: skip
     grow: bool = field(default=False, metadata=_help(
-        "stage 5b (needs --geometry): each strand or one grown from its root through the 3D "
-        "line field, whichever the line field confirms more"))  # fmt: skip
+        "stage 5b: each strand or one grown from its root through the 3D line field, "
+        "whichever the line field confirms more (runs stage 1b, the geometry; its 3D terms "
+        "only with --geometry)"))  # fmt: skip
 
     def validate(self) -> DenseFitConfig:
         res = tuple(self.dense_resolution)
@@ -287,8 +288,6 @@ class FitConfig:
             raise GroomfitError(f"preset must be one of {', '.join(PRESETS)}, not {self.preset!r}")
         for part in (self.run, self.objective, self.steps, self.densify, self.dense):
             part.validate()
-        if self.dense.grow and not self.objective.geometry:
-            raise GroomfitError("--grow follows the 3D line field: it needs --geometry")
         return self
 
     def with_values(self, **values) -> FitConfig:

@@ -179,7 +179,7 @@ def _reconstruct(capture_dir, out_dir, cfg: FitConfig, resume, overwrite, progre
         run.finish("align", t0, alignment={"method": align.method, "cost": float(align.cost)})
     head = prior.head
     t0, geo = time.perf_counter(), None  # (1b)
-    if cfg.objective.geometry:
+    if cfg.objective.geometry or cfg.dense.grow:
         folder.claim("geometry")
         geo = stages.geometry(views, orients, align, head, out, run, cfg.run.export_frame)
         if not run.done("geometry"):
@@ -187,7 +187,8 @@ def _reconstruct(capture_dir, out_dir, cfg: FitConfig, resume, overwrite, progre
             run.finish("geometry", t0, geometry=summary)
     elif not run.done("geometry"):
         run.finish("geometry", t0, skipped="--no-geometry", geometry=None)
-    objective = stages.objective(views, orients, align, head, cfg, device, geo)
+    terms = geo if cfg.objective.geometry else None  # --grow alone needs no 3D terms
+    objective = stages.objective(views, orients, align, head, cfg, device, terms)
 
     u = None  # (2)
     if prior.hairstyle_size > 0:

@@ -20,12 +20,13 @@ orientation-field hair capture does (strands traced from the scalp through a
   inside).
 * :func:`evidence`: how much of a strand the line field confirms minus how
   much it contradicts (millimetres): a point within ``radius`` of a line
-  point agrees when the tangents are within ``max_angle``, disagrees
-  otherwise; a point outside the volume disagrees. Unseen points count for
+  point agrees when the tangents are within ``max_angle`` (of any of the
+  4 nearest such line points), disagrees otherwise; a point outside the
+  volume by more than ``radius`` disagrees. Unseen points count for
   neither, so a strand is not rewarded for being short or penalised for
   running through the unseen inside.
-* :func:`choose`: per strand the hypothesis with more evidence (a grown
-  strand only when the line field confirms some of it).
+* :func:`choose`: the fitted strand stands unless the line field
+  contradicts it; then a grown strand the line field confirms replaces it.
 
 Everything is in the fit frame (metres).
 """
@@ -52,6 +53,7 @@ class OrientationField:
     """
 
     def __init__(self, volume, points: np.ndarray, tangents: np.ndarray, k: int = 16) -> None:
+        from scipy.ndimage import distance_transform_edt
         from scipy.spatial import cKDTree
 
         points = np.asarray(points, np.float64).reshape(-1, 3)
@@ -77,6 +79,10 @@ class OrientationField:
             for e, (a, b) in enumerate(_PAIRS):
                 tensors[c[:, 0], c[:, 1], c[:, 2], e] = (w * t[..., a] * t[..., b]).sum(1)
         self.tensors = torch.from_numpy(tensors)
+        # metres from each cell to the nearest hair voxel (0 inside)
+        self.distance = torch.from_numpy(
+            (distance_transform_edt(~volume.occupied) * self.voxel).astype(np.float32)
+        )
 
     def _cells(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         size = torch.as_tensor(self.occupied.shape)
@@ -88,6 +94,15 @@ class OrientationField:
         """``(N,)`` bool: ``x (N, 3)`` lies in an occupied voxel."""
         i, ok = self._cells(x)
         return ok & self.occupied[i[:, 0], i[:, 1], i[:, 2]]
+
+    def beyond(self, x: torch.Tensor, margin: float) -> torch.Tensor:
+        """``(N,)`` bool: ``x (N, 3)`` lies more than ``margin`` metres (to
+        the voxel) from the hair volume. Beyond the grid, the distance is the
+        nearest edge cell's plus the way there."""
+        i, ok = self._cells(x)
+        d = self.distance[i[:, 0], i[:, 1], i[:, 2]]
+        way = (x.float() - (self.origin + self.voxel * i.float())).norm(dim=-1)
+        return torch.where(ok, d, d + way) > margin
 
     def tensor(self, x: torch.Tensor) -> torch.Tensor:
         """``(N, 3, 3)`` structure tensors at ``x (N, 3)`` (zero outside the volume)."""
@@ -158,7 +173,7 @@ def _point_weights(p: np.ndarray) -> np.ndarray:
 
 
 def evidence(strands: list[np.ndarray], field: OrientationField, lines, tangents: np.ndarray,
-             radius: float = 0.003, max_angle: float = 30.0) -> np.ndarray:  # fmt: skip
+             radius: float = 0.003, max_angle: float = 30.0, near: int = 4) -> np.ndarray:  # fmt: skip
     """``(N,)`` millimetres of each polyline ``(L_i, 3)`` the line field confirms
     minus those it contradicts (module docstring).
 
@@ -166,6 +181,8 @@ def evidence(strands: list[np.ndarray], field: OrientationField, lines, tangents
         lines: a ``scipy.spatial.cKDTree`` of the line points; ``tangents`` theirs.
         radius: how near a line point a strand point must be to be seen (metres).
         max_angle: the largest angle (degrees) between agreeing tangents.
+        near: line points within ``radius`` looked at per strand point; the
+            point agrees when any of them does.
     """
     if not strands:
         return np.zeros(0)
@@ -176,22 +193,33 @@ def evidence(strands: list[np.ndarray], field: OrientationField, lines, tangents
     tan = np.concatenate([np.gradient(s, axis=0) for s in strands])
     tan /= np.linalg.norm(tan, axis=1, keepdims=True).clip(min=1e-12)
     w = np.concatenate([_point_weights(s) for s in strands]) * 1000
-    dist, j = lines.query(pts, distance_upper_bound=radius, workers=-1)
-    seen = np.isfinite(dist)
-    agree = np.zeros(len(pts), bool)
-    agree[seen] = np.abs((tan[seen] * tangents[j[seen]]).sum(1)) >= np.cos(np.radians(max_angle))
-    out = ~field.inside(torch.from_numpy(pts)).numpy()
+    # a point agrees when any of its `near` nearest line points within radius
+    # does (as the metric counts a point right when any truth point is near):
+    # one wrong line point beside right ones contradicts nothing
+    dist, j = lines.query(pts, k=near, distance_upper_bound=radius, workers=-1)
+    found = np.isfinite(dist.reshape(len(pts), -1))
+    seen = found.any(1)
+    j = np.where(found, j.reshape(len(pts), -1), 0)
+    cos = np.abs(np.einsum("pc,pkc->pk", tan, tangents[j]))
+    agree = (found & (cos >= np.cos(np.radians(max_angle)))).any(1)
+    out = field.beyond(torch.from_numpy(pts), radius).numpy()
     score = w * ((agree & ~out).astype(np.float64) - ((seen & ~agree) | out))
     return np.add.reduceat(score, np.concatenate([[0], np.cumsum(counts)[:-1]]))
 
 
 def choose(fitted: list[np.ndarray], grown: list[np.ndarray], field: OrientationField,
            lines, tangents: np.ndarray) -> np.ndarray:  # fmt: skip
-    """``(N,)`` bool: the line field confirms the grown strand (positive
-    :func:`evidence`) and more than the fitted one. A grown strand that
-    stopped at once has no evidence and replaces nothing, however badly the
-    fitted one fares."""
+    """``(N,)`` bool: the grown strand replaces the fitted one.
+
+    The fitted strand carries the prior, so it stands unless the line field
+    contradicts it (negative :func:`evidence`), and then only a grown strand
+    the line field confirms (positive evidence) replaces it: one that stopped
+    at once has no evidence and replaces nothing. A grown strand follows the
+    line field, so it is confirmed more almost by construction, noise
+    included; comparing the two amounts would trade a good prior strand for
+    one that hugs the surface (bob: -0.04 F1)."""
     if len(fitted) != len(grown):
         raise ValueError(f"{len(fitted)} fitted strands but {len(grown)} grown")
-    confirmed = evidence(grown, field, lines, tangents)
-    return (confirmed > 0) & (confirmed > evidence(fitted, field, lines, tangents))
+    return (evidence(grown, field, lines, tangents) > 0) & (
+        evidence(fitted, field, lines, tangents) < 0
+    )

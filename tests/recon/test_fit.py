@@ -117,7 +117,12 @@ def test_resume_after_an_interrupt_equals_an_uninterrupted_run(capture, tmp_path
 def test_prior_free_and_hairstyle_only_modes(capture, tmp_path):
     from safetensors.torch import load_file
 
-    pts = reconstruct(capture, tmp_path / "p", _tiny_config(prior="none"), progress=False)
+    # growing strands needs the geometry stage, not its 3D terms
+    cfg = _tiny_config(prior="none", grow=True)
+    pts = reconstruct(capture, tmp_path / "p", cfg, progress=False)
+    assert (tmp_path / "p" / "geometry" / "lines.ply").is_file()
+    assert pts.metrics["growth"]["strands"] == pts.strands
+    assert "line" not in pts.metrics["final_terms"]
     assert "strands" in pts.metrics["history"] and "hairstyle" not in pts.metrics["history"]
     assert len(pts.metrics["history"]["strands"]) == round(6 * 3.125)  # the prior's step scale
     assert "h" not in load_file(str(pts.paths["codes"]))
@@ -184,8 +189,6 @@ def test_bad_inputs(tmp_path, capture):
     assert not (tmp_path / "hn").exists()  # refused before the output folder was made
     with pytest.raises(GroomfitError, match="preset"):
         preset_config("slow")
-    with pytest.raises(GroomfitError, match="needs --geometry"):
-        preset_config("fast", grow=True)
     with pytest.raises(GroomfitError, match="unknown device"):
         _tiny_config(device="foo")
     with pytest.raises(GroomfitError, match="seed"):

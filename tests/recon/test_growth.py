@@ -79,7 +79,13 @@ def test_evidence_counts_confirmed_minus_contradicted_millimetres(box):
     across = np.stack([np.full(11, 0.0005), np.full(11, 0.1), np.linspace(0.01, 0.012, 11)], 1)
     unseen = np.stack([np.full(51, 0.02), np.linspace(0.15, 0.05, 51), np.full(51, 0.02)], 1)
     outside = unseen + np.array([0.0, 0.3, 0.0])  # above the box
-    e = evidence([along, across, unseen, outside], field, lines, tan)
+    top = vol.bounds()[1][1]
+    # lying on the volume's top, 2 mm from its voxel centres: within the 3 mm a point may stray
+    grazing = np.stack(
+        [np.linspace(0.01, 0.03, 21), np.full(21, top + 0.001), np.full(21, 0.02)], 1
+    )
+    e = evidence([along, across, unseen, outside, grazing], field, lines, tan)
+    assert e[4] == 0.0
     assert e[0] == pytest.approx(100.0, abs=1e-6)  # 10 cm on the surface, along its lines
     assert e[1] == pytest.approx(-2.0, abs=1e-6)  # 2 mm across them
     assert e[2] == 0.0  # inside, no line point near: neither
@@ -87,6 +93,9 @@ def test_evidence_counts_confirmed_minus_contradicted_millimetres(box):
     assert choose([across, along], [along, across], field, lines, tan).tolist() == [True, False]
     # an unconfirmed grown strand (a stump) does not replace even a contradicted one
     assert choose([across], [unseen[:2]], field, lines, tan).tolist() == [False]
+    # a fitted strand the line field does not contradict stands, even against
+    # a grown one it confirms more
+    assert choose([along[:11], unseen], [along, along], field, lines, tan).tolist() == [False] * 2
     with pytest.raises(ValueError, match=">= 2 points"):
         evidence([along[:1]], field, lines, tan)
     with pytest.raises(ValueError, match="fitted"):
