@@ -238,9 +238,9 @@ class DenseFitConfig:
     dense_smooth_weight: float = field(default=0.03, metadata=_help(
         "the field's smoothness, per cm²"))  # fmt: skip
     grow: bool = field(default=False, metadata=_help(
-        "stage 5b: each strand or one grown from its root through the 3D line field, "
-        "whichever the line field confirms more (runs stage 1b, the geometry; its 3D terms "
-        "only with --geometry)"))  # fmt: skip
+        "stage 5b: a strand the 3D line field contradicts is replaced by one grown from its "
+        "root through the line field, when the line field confirms that one (runs stage 1b, "
+        "the geometry; its 3D terms only with --geometry)"))  # fmt: skip
 
     def validate(self) -> DenseFitConfig:
         res = tuple(self.dense_resolution)

@@ -354,9 +354,10 @@ def densify(prior, guides: torch.Tensor, present: torch.Tensor, cfg: DensifyConf
 
 def grow_strands(points: np.ndarray, geo, head, *, penetration: bool = True,
                  chunk: int = 20000, progress=None) -> tuple[np.ndarray, dict]:  # fmt: skip
-    """Stage 5b: each strand of ``points (N, 100, 3)`` (fit frame, metres) or
-    one grown from its root through the line field, whichever the line field
-    confirms more (:mod:`recon.geometry.growth`).
+    """Stage 5b: each strand of ``points (N, 100, 3)`` (fit frame, metres)
+    that the line field contradicts is replaced by one grown from its root
+    through the line field, when the line field confirms that one
+    (:func:`recon.geometry.growth.choose`).
 
     A grown strand starts along its fitted strand's first three segments and
     is resampled to 100 points; one that enters the head (when ``penetration``)
@@ -380,18 +381,18 @@ def grow_strands(points: np.ndarray, geo, head, *, penetration: bool = True,
         grown = grow(field, part[:, 0], part[:, 3] - part[:, 0], max_length=max_length)
         fitted = [p.astype(np.float64) for p in part.numpy()]
         better = choose(fitted, grown, field, lines, tangents)
-        if not better.any():
-            continue
-        new = [g for g, b in zip(grown, better, strict=True) if b]
-        flat, _ = resample_polylines(np.concatenate(new), np.array([len(g) for g in new]), 100)
-        new = torch.as_tensor(flat, dtype=torch.float32).reshape(-1, 100, 3)
-        keep = torch.ones(len(new), dtype=torch.bool)
-        if penetration:  # bending a long grown strand out would swing its tip far away
-            keep = ~inside_vertices(new, head).any(1)
-        rejected += int((~keep).sum())
-        rows = i + np.flatnonzero(better)[keep.numpy()]
-        out[rows] = new[keep].numpy()
-        chosen += len(rows)
+        if better.any():
+            new = [g for g, b in zip(grown, better, strict=True) if b]
+            flat, _ = resample_polylines(np.concatenate(new), np.array([len(g) for g in new]),
+                                         100)  # fmt: skip
+            new = torch.as_tensor(flat, dtype=torch.float32).reshape(-1, 100, 3)
+            keep = torch.ones(len(new), dtype=torch.bool)
+            if penetration:  # bending a long grown strand out would swing its tip far away
+                keep = ~inside_vertices(new, head).any(1)
+            rejected += int((~keep).sum())
+            rows = i + np.flatnonzero(better)[keep.numpy()]
+            out[rows] = new[keep].numpy()
+            chosen += len(rows)
         if progress:
             progress(f"grown {min(i + chunk, len(points))}/{len(points)}, {chosen} chosen")
     summary = {"strands": len(points), "grown": chosen,
