@@ -24,7 +24,8 @@ def add_parser(sub) -> None:
     )
     p.add_argument("--methods", nargs="+",
                    help="methods to run (default: mean retrieval points hairstyle full; "
-                   "also full-dense and prior:NAME)")  # fmt: skip
+                   "also full-dense, geometry (the line field alone, scored as a point set in a "
+                   "table of its own) and prior:NAME)")  # fmt: skip
     p.add_argument(
         "--priors", nargs="+", metavar="NAME",
         help="compare priors instead: 'all' or names (see `groomfit priors`); the full "

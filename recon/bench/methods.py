@@ -4,8 +4,10 @@ A method is ``(capture_dir, work) -> Curves``: it reads the capture through
 :func:`recon.capture.load_capture`, like a user's (none sees ``gt/``), may
 write what it likes under ``work``, and returns the groom in the capture's
 frame. :data:`METHODS` holds the baselines (``mean``, ``retrieval``), the
-prior-free fit (``points``), the reconstruction's stages (``hairstyle``) and
-the full pipeline (``full``, ``full-dense``). Every other prior of
+prior-free fit (``points``), the reconstruction's stages (``hairstyle``), the
+full pipeline (``full``, ``full-dense``) and the multi-view line field alone
+(``geometry``, a point set: :data:`POINT_SET_METHODS`, each oriented point
+returned as a 1 mm segment along its tangent). Every other prior of
 :mod:`prior.registry` is a method too, ``prior:NAME`` (the full pipeline with
 that prior; :func:`prior_method` maps ``groomgen`` to ``full`` and ``none`` to
 ``points``, which are the same runs).
@@ -25,6 +27,10 @@ from prior.strands import Curves
 __all__ = [
     "METHODS",
     "DEFAULT_METHODS",
+    "POINT_SET_METHODS",
+    "SEGMENT_M",
+    "as_segments",
+    "segment_points",
     "capture_alignment",
     "place_in_capture",
     "method_mean",
@@ -33,6 +39,7 @@ __all__ = [
     "method_hairstyle",
     "method_full",
     "method_full_dense",
+    "method_geometry",
     "prior_method",
     "method_names",
     "resolve_method",
@@ -173,6 +180,52 @@ def method_full_dense(capture_dir: Path, work: Path) -> Curves:
     return _method_fit("full", capture_dir, work, dense_steps=PRESETS["quality"]["dense_steps"])
 
 
+SEGMENT_M = 0.001
+"""Length (metres) of the segment a point-set method returns per oriented point."""
+
+
+def as_segments(points: np.ndarray, tangents: np.ndarray, length: float = SEGMENT_M) -> Curves:
+    """Oriented points ``(N, 3)`` (m) with unit ``tangents (N, 3)`` as N two-point
+    strands ``length`` long, centred on the points: how a point set travels
+    through the bench's groom files (:func:`segment_points` undoes it)."""
+    p = np.asarray(points, np.float64)
+    t = np.asarray(tangents, np.float64) * (0.5 * length)
+    return Curves(np.stack([p - t, p + t], 1).reshape(-1, 3), np.full(len(p), 2))
+
+
+def segment_points(groom: Curves) -> tuple[np.ndarray, np.ndarray]:
+    """``(points (N, 3), tangents (N, 3))`` of a groom of two-point strands (the
+    inverse of :func:`as_segments`); anything else is a :class:`prior.GroomfitError`."""
+    counts = np.asarray(groom.counts)
+    if not (counts == 2).all():
+        raise GroomfitError("a point-set method must return two-point strands")
+    ends = np.asarray(groom.points, np.float64).reshape(-1, 2, 3)
+    t = ends[:, 1] - ends[:, 0]
+    return ends.mean(1), t / np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
+
+
+def method_geometry(capture_dir: Path, work: Path) -> Curves:
+    """The line field alone: stage 1b of the reconstruction
+    (:func:`recon.geometry.hair_geometry`, default settings, the fast preset's
+    image size) in the capture frame, as :func:`as_segments`. What LPMVS-like
+    multi-view stereo would output; scored as a point set (precision, and the
+    covered fraction of the visible hair surface), not as strands."""
+    from prior.head import template_head
+    from recon.capture import load_capture
+    from recon.config import preset_config
+    from recon.geometry import hair_geometry
+    from recon.geometry.files import export_matrix, to_frame
+    from recon.stages import alignment, load_views, orientations
+
+    cfg = preset_config("fast")
+    capture = load_capture(capture_dir)
+    views = load_views(capture, cfg.run.max_image_size)
+    orients = orientations(views, Path(work) / "orient")
+    align = alignment(capture, Path(work), cfg.run.seed)
+    geo = hair_geometry(views, orients, align, template_head())
+    return as_segments(*to_frame(geo.points, geo.tangents, export_matrix(align, "capture")))
+
+
 METHODS: dict[str, Callable[[Path, Path], Curves]] = {
     "mean": method_mean,
     "retrieval": method_retrieval,
@@ -180,7 +233,11 @@ METHODS: dict[str, Callable[[Path, Path], Curves]] = {
     "hairstyle": method_hairstyle,
     "full": method_full,
     "full-dense": method_full_dense,
+    "geometry": method_geometry,
 }
+POINT_SET_METHODS = ("geometry",)
+"""Methods whose result is an oriented point set, not a groom: scored by
+:func:`recon.bench.run.score_point_set`, tabled apart."""
 # what a plain `groomfit bench` runs: the baselines and the default pipeline
 # (full-dense, the quality preset's stage 5, adds about 45 s per scene)
 DEFAULT_METHODS = ("mean", "retrieval", "points", "hairstyle", "full")

@@ -18,7 +18,12 @@ import numpy as np
 
 from prior import GroomfitError
 from prior.strands import Curves
-from recon.bench.methods import DEFAULT_METHODS, resolve_method
+from recon.bench.methods import (
+    DEFAULT_METHODS,
+    POINT_SET_METHODS,
+    resolve_method,
+    segment_points,
+)
 from recon.bench.scenes import SCENES, BenchScene, build_scene, real_dev_dir
 
 __all__ = [
@@ -28,6 +33,7 @@ __all__ = [
     "run_bench",
     "messiness_mm",
     "score_run",
+    "score_point_set",
     "strands_100",
 ]
 
@@ -117,6 +123,39 @@ def score_run(pred: Curves, gt: Curves, usage: dict, max_points: int | None) -> 
     return metrics
 
 
+def score_point_set(pred: Curves, gt: Curves, capture_dir: Path, usage: dict,
+                    max_points: int | None) -> dict:  # fmt: skip
+    """The metrics of a point-set method's run (:data:`POINT_SET_METHODS`; ``pred``
+    from :func:`recon.bench.methods.as_segments`):
+    :func:`recon.geometry.score.line_scores` against the truth resampled to
+    1 mm -- precision, recall and the covered fraction of the hair surface some
+    view sees in front (occluded by the template head where the capture's
+    ``gt/head_transform.json`` puts it) -- the point count, and the usage."""
+    from prior.head import template_head
+    from recon.align import load_head_alignment
+    from recon.capture import load_capture
+    from recon.geometry.score import dense_truth, line_scores, visible_points
+    from recon.metrics import THRESHOLDS, metric_keys
+
+    points, tangents = segment_points(pred)
+    truth = dense_truth(gt)
+    head = template_head().mesh
+    align = load_head_alignment(Path(capture_dir) / "gt" / "head_transform.json")
+    cameras = load_capture(capture_dir).cameras
+    visible = visible_points(truth.points, cameras, align.to_capture(np.asarray(head.vertices)),
+                             head.faces)  # fmt: skip
+    if len(points):
+        metrics = line_scores(points, tangents, truth, visible, max_points=max_points)
+    else:  # nothing found: nothing right, nothing covered
+        metrics = {k: 0.0 for k in metric_keys() if not k.startswith("f1")}
+        metrics["chamfer_mm"] = float("inf")
+        metrics.update({f"covered_{d:g}mm_{a:g}deg": 0.0 for d, a in THRESHOLDS})
+        metrics["visible_fraction"] = float(np.mean(visible))
+    metrics["points"] = len(points)
+    metrics.update({k: round(float(v), 3) for k, v in usage.items()})
+    return metrics
+
+
 def run_bench(
     scene_root: Path,
     methods: list[str] | None = None,
@@ -164,14 +203,17 @@ def run_bench(
                 usage = json.loads((work / "result.json").read_text())
             else:
                 pred, usage = run_method(m, capture, work)
-            metrics = score_run(pred, gt, usage, max_points)
+            if m in POINT_SET_METHODS:
+                metrics = score_point_set(pred, gt, capture, usage, max_points)
+                line = (f"precision_3mm_30deg {metrics['precision_3mm_30deg']:.3f}  "
+                        f"covered {metrics['covered_3mm_30deg']:.3f}")  # fmt: skip
+            else:
+                metrics = score_run(pred, gt, usage, max_points)
+                line = (f"f1_3mm_30deg {metrics['f1_3mm_30deg']:.3f}  "
+                        f"chamfer {metrics['chamfer_mm']:.1f} mm")  # fmt: skip
             out["scenes"][scene.name][m] = metrics
             if progress:
-                print(
-                    f"  {m}: f1_3mm_30deg {metrics['f1_3mm_30deg']:.3f}  "
-                    f"chamfer {metrics['chamfer_mm']:.1f} mm  {usage['seconds']:.1f} s",
-                    flush=True,
-                )
+                print(f"  {m}: {line}  {usage['seconds']:.1f} s", flush=True)
     for m in methods:
         rows = [s[m] for s in out["scenes"].values() if m in s]
         if rows:

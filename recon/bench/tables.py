@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from recon.bench.methods import prior_method
+from recon.bench.methods import POINT_SET_METHODS, prior_method
 
 __all__ = ["results_markdown", "priors_markdown"]
 
@@ -11,6 +11,18 @@ _COLUMNS = (
     ("f1_3mm_30deg", "F1 3mm/30°", "{:.3f}"),
     ("f1_4mm_40deg", "F1 4mm/40°", "{:.3f}"),
     ("chamfer_mm", "Chamfer mm", "{:.2f}"),
+    ("seconds", "seconds", "{:.1f}"),
+    ("peak_rss_mb", "peak RSS MB", "{:.0f}"),
+)
+
+_POINT_SET_COLUMNS = (
+    ("points", "points", "{:d}"),
+    ("precision_2mm_20deg", "P 2mm/20°", "{:.3f}"),
+    ("precision_3mm_30deg", "P 3mm/30°", "{:.3f}"),
+    ("precision_4mm_40deg", "P 4mm/40°", "{:.3f}"),
+    ("covered_2mm_20deg", "covered 2mm/20°", "{:.3f}"),
+    ("covered_3mm_30deg", "covered 3mm/30°", "{:.3f}"),
+    ("covered_4mm_40deg", "covered 4mm/40°", "{:.3f}"),
     ("seconds", "seconds", "{:.1f}"),
     ("peak_rss_mb", "peak RSS MB", "{:.0f}"),
 )
@@ -27,18 +39,36 @@ _PRIOR_COLUMNS = (
 
 def results_markdown(results: dict, header: str = "") -> str:
     """The benchmark table of :func:`recon.bench.run_bench` results: per scene
-    and method, then the means."""
+    and method, then the means; the point-set methods (the line field alone)
+    in a table of their own (precision, and the covered fraction of the
+    visible hair surface)."""
     lines = [header.rstrip(), ""] if header else []
-    cols = " | ".join(c[1] for c in _COLUMNS)
-    lines += [f"| scene | method | {cols} |", "|---|---|" + "---:|" * len(_COLUMNS)]
-    for scene, per in results["scenes"].items():
-        for m, r in per.items():
-            vals = " | ".join(f.format(r[k]) for k, _, f in _COLUMNS)
-            lines.append(f"| {scene} | {m} | {vals} |")
-    for m, r in results["methods"].items():
-        vals = " | ".join(f.format(r[k]) for k, _, f in _COLUMNS)
-        lines.append(f"| **mean** | **{m}** | {vals} |")
+    grooms = _table(results, _COLUMNS, lambda m: m not in POINT_SET_METHODS)
+    points = _table(results, _POINT_SET_COLUMNS, lambda m: m in POINT_SET_METHODS)
+    if grooms:
+        lines += grooms
+    if points:
+        lines += ["", "The line field alone, scored as an oriented point set "
+                  "(`recon.geometry.score`):", ""] if grooms else []  # fmt: skip
+        lines += points
     return "\n".join(lines) + "\n"
+
+
+def _table(results: dict, columns: tuple, chosen) -> list[str]:
+    """The rows of the methods ``chosen(name)`` accepts, per scene then their means
+    (no lines when there are none)."""
+
+    def cells(r: dict) -> str:
+        return " | ".join(f.format(int(r[k]) if f == "{:d}" else r[k]) for k, _, f in columns)
+
+    rows = [f"| {scene} | {m} | {cells(r)} |"
+            for scene, per in results["scenes"].items() for m, r in per.items() if chosen(m)]  # fmt: skip
+    rows += [f"| **mean** | **{m}** | {cells(r)} |" for m, r in results["methods"].items()
+             if chosen(m)]  # fmt: skip
+    if not rows:
+        return []
+    head = " | ".join(c[1] for c in columns)
+    return [f"| scene | method | {head} |", "|---|---|" + "---:|" * len(columns), *rows]
 
 
 def _heldout_lines(heldout: dict) -> list[str]:

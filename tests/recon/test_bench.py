@@ -169,3 +169,67 @@ def test_truth_is_scored_as_curves_not_as_its_stored_vertices():
     assert scores(pred, gt)["precision_3mm_30deg"] < 0.2  # most points far from a vertex
     m = score_run(pred, gt, {"seconds": 1.23456}, None)
     assert m["f1_3mm_30deg"] == pytest.approx(1.0) and m["seconds"] == 1.235
+
+
+def test_point_sets_travel_as_segments_and_other_grooms_are_refused():
+    from prior import GroomfitError
+    from recon.bench.methods import as_segments, segment_points
+
+    rng = np.random.default_rng(3)
+    pts = rng.normal(0, 0.1, (50, 3))
+    tan = rng.normal(size=(50, 3))
+    tan /= np.linalg.norm(tan, axis=1, keepdims=True)
+    seg = as_segments(pts, tan)
+    assert list(seg.counts) == [2] * 50
+    back_p, back_t = segment_points(seg)
+    # grooms hold float32: ~1e-8 m on the ends, ~1e-5 on a 1 mm segment's direction
+    np.testing.assert_allclose(back_p, pts, atol=1e-7)
+    np.testing.assert_allclose(back_t, tan, atol=1e-4)
+    with pytest.raises(GroomfitError, match="two-point"):
+        segment_points(Curves(np.zeros((6, 3)), np.array([3, 3])))
+
+
+def test_a_point_set_is_scored_for_precision_and_coverage_of_the_seen_hair(bench_run):
+    """The truth's own curve samples are all right and cover what the views see;
+    the same points 3 cm off are wrong; half of them cover about half."""
+    from prior.formats import read_curves
+    from recon.bench.methods import as_segments
+    from recon.bench.run import score_point_set
+    from recon.geometry.score import dense_truth
+    from recon.metrics.points import point_tangents
+
+    root, _, _ = bench_run
+    capture = root / "tiny_bob"
+    gt = read_curves(next((capture / "gt").glob("groom.*")))
+    truth = dense_truth(gt)
+    pts = np.asarray(truth.points, np.float64)
+    tan = point_tangents(pts, truth.counts)
+    right = score_point_set(as_segments(pts, tan), gt, capture, {"seconds": 2.0}, None)
+    assert right["precision_3mm_30deg"] == 1.0 and right["covered_3mm_30deg"] == 1.0
+    assert right["points"] == len(pts) and right["seconds"] == 2.0
+    assert 0.1 < right["visible_fraction"] < 0.9  # three views do not see the inner layers
+    off = score_point_set(as_segments(pts + [0.0, 0.0, 0.03], tan), gt, capture, {}, None)
+    assert off["precision_3mm_30deg"] < 0.1, off
+    strands = np.repeat(np.arange(len(truth.counts)), truth.counts)
+    half = strands % 2 == 0
+    some = score_point_set(as_segments(pts[half], tan[half]), gt, capture, {}, None)
+    assert some["precision_3mm_30deg"] == 1.0 and 0.4 < some["covered_3mm_30deg"] < 0.8
+    none = score_point_set(as_segments(pts[:0], tan[:0]), gt, capture, {}, None)
+    assert none["precision_3mm_30deg"] == 0.0 and none["points"] == 0
+    assert set(none) == set(right) - {"seconds"}
+
+
+def test_point_set_methods_get_a_table_of_their_own():
+    row = dict.fromkeys(metric_keys(), 0.5) | {"seconds": 3.0, "peak_rss_mb": 700.0}
+    lines = {"points": 1200, "seconds": 60.0, "peak_rss_mb": 800.0, "visible_fraction": 0.5}
+    for d, a in ((2, 20), (3, 30), (4, 40)):
+        lines |= {f"precision_{d}mm_{a}deg": 0.8, f"covered_{d}mm_{a}deg": 0.3}
+    res = {"scenes": {"s": {"full": row, "geometry": lines}},
+           "methods": {"full": row, "geometry": lines}}  # fmt: skip
+    md = results_markdown(res)
+    grooms, points = md.split("line field alone")
+    assert "| s | full | 0.500 |" in grooms and "geometry" not in grooms
+    assert "| s | geometry | 1200 | 0.800 | 0.800 | 0.800 | 0.300 |" in points
+    assert "| **mean** | **geometry** |" in points and "| full |" not in points
+    only = results_markdown({"scenes": {"s": {"geometry": lines}}, "methods": {}})
+    assert only.startswith("| scene | method | points | P 2mm/20°")
