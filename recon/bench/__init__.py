@@ -3,7 +3,8 @@
 Scenes are synthetic captures rendered with :mod:`recon.render` at 16 views of
 512² by default: held-out procedural grooms of distinct categories (seeds from
 the ``bench`` split, never trained on) and the real grooms of
-``../shared/data/real-dev`` registered onto the template head. Rendered
+``../shared/data/real-dev`` registered onto the template head (rendered on
+it, or on their own head meshes: ``*_own_head``). Rendered
 scenes are cached (keyed by their settings) so reruns only pay for the
 methods.
 

@@ -34,6 +34,7 @@ __all__ = [
     "messiness_mm",
     "score_run",
     "score_point_set",
+    "truth_head",
     "strands_100",
 ]
 
@@ -129,21 +130,17 @@ def score_point_set(pred: Curves, gt: Curves, capture_dir: Path, usage: dict,
     from :func:`recon.bench.methods.as_segments`):
     :func:`recon.geometry.score.line_scores` against the truth resampled to
     1 mm -- precision, recall and the covered fraction of the hair surface some
-    view sees in front (occluded by the template head where the capture's
-    ``gt/head_transform.json`` puts it) -- the point count, and the usage."""
-    from prior.head import template_head
-    from recon.align import load_head_alignment
+    view sees in front (occluded by the scene's head, :func:`truth_head`) --
+    the point count, and the usage."""
     from recon.capture import load_capture
     from recon.geometry.score import dense_truth, line_scores, visible_points
     from recon.metrics import THRESHOLDS, metric_keys
 
     points, tangents = segment_points(pred)
     truth = dense_truth(gt)
-    head = template_head().mesh
-    align = load_head_alignment(Path(capture_dir) / "gt" / "head_transform.json")
+    verts, faces = truth_head(Path(capture_dir))
     cameras = load_capture(capture_dir).cameras
-    visible = visible_points(truth.points, cameras, align.to_capture(np.asarray(head.vertices)),
-                             head.faces)  # fmt: skip
+    visible = visible_points(truth.points, cameras, verts, faces)
     if len(points):
         metrics = line_scores(points, tangents, truth, visible, max_points=max_points)
     else:  # nothing found: nothing right, nothing covered
@@ -154,6 +151,23 @@ def score_point_set(pred: Curves, gt: Curves, capture_dir: Path, usage: dict,
     metrics["points"] = len(points)
     metrics.update({k: round(float(v), 3) for k, v in usage.items()})
     return metrics
+
+
+def truth_head(capture_dir: Path) -> tuple[np.ndarray, np.ndarray]:
+    """``(vertices (V, 3), faces (F, 3))`` of the head a scene was rendered on, in
+    the capture frame: ``gt/head.ply`` (a scene on its own head), else the
+    template head where ``gt/head_transform.json`` puts it."""
+    if (capture_dir / "gt" / "head.ply").is_file():
+        from prior.formats.mesh import read_mesh
+
+        mesh = read_mesh(capture_dir / "gt" / "head.ply")
+        return np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces)
+    from prior.head import template_head
+    from recon.align import load_head_alignment
+
+    head = template_head().mesh
+    align = load_head_alignment(capture_dir / "gt" / "head_transform.json")
+    return align.to_capture(np.asarray(head.vertices)), np.asarray(head.faces)
 
 
 def run_bench(

@@ -233,3 +233,43 @@ def test_point_set_methods_get_a_table_of_their_own():
     assert "| **mean** | **geometry** |" in points and "| full |" not in points
     only = results_markdown({"scenes": {"s": {"geometry": lines}}, "methods": {}})
     assert only.startswith("| scene | method | points | P 2mm/20°")
+
+
+def test_a_scene_checks_its_fields():
+    from prior import GroomfitError
+
+    with pytest.raises(GroomfitError, match="not both"):
+        BenchScene("x", "bob", groom_file="a.data", head_file="a.obj")
+    with pytest.raises(GroomfitError, match="head mesh"):
+        BenchScene("x", groom_file="a.data")
+    with pytest.raises(GroomfitError, match="real grooms"):
+        BenchScene("x", "bob", own_head=True)
+
+
+def test_a_real_groom_on_its_own_head_brings_that_head_along(real_dev, tmp_path):
+    """The groom's own head, registered with it, is what the views show and what
+    ``gt/head.ply`` holds: the groom's roots lie on it, where the template head
+    of the same registration is only near them."""
+    import trimesh
+
+    from recon.bench.run import truth_head
+    from recon.bench.scenes import SCENES, scene_key
+
+    own = {s.name: s for s in SCENES}["sintel_own_head"]
+    on_template = {s.name: s for s in SCENES}["sintel"]
+    cfg = RenderConfig(views=2, size=48, supersample=1)
+    assert scene_key(own, cfg) != scene_key(on_template, cfg)
+    capture = build_scene(own, tmp_path, cfg)
+    verts, faces = truth_head(capture)
+    gt = next((capture / "gt").glob("groom.*"))
+    from prior.formats import read_curves
+
+    groom = read_curves(gt)
+    roots = groom.points[groom.offsets[:-1]].astype(np.float64)
+    own_mesh = trimesh.Trimesh(verts, faces, process=False)
+    _, d_own, _ = trimesh.proximity.closest_point(own_mesh, roots)
+    assert np.median(d_own) < 0.004, np.median(d_own)  # metres: on the scalp they were made on
+    (capture / "gt" / "head.ply").unlink()
+    t_verts, t_faces = truth_head(capture)  # the template, where the registration put it
+    _, d_template, _ = trimesh.proximity.closest_point(trimesh.Trimesh(t_verts, t_faces), roots)
+    assert np.median(d_template) > np.median(d_own), (np.median(d_template), np.median(d_own))
