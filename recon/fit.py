@@ -222,7 +222,7 @@ def _reconstruct(capture_dir, out_dir, cfg: FitConfig, resume, overwrite, progre
     metrics = _metrics(run.state, cfg, len(dense), int(present.sum()), align)
     if cfg.run.report:
         metrics["views"] = stages.report(out, views, orients, dense, align, head, cfg, metrics,
-                                         run.state["history"])  # fmt: skip
+                                         run.state["history"], geo)  # fmt: skip
         paths["report"] = out / "report.html"
     run.finish("export", t0)
     metrics["seconds"] = round(sum(run.state["seconds"].values()), 3)

@@ -440,13 +440,16 @@ def export(out: Path, dense: np.ndarray, guides: np.ndarray, codes: dict, cfg: F
 
 
 def report(out: Path, views, orients, dense: np.ndarray, align, head, cfg: FitConfig,
-           metrics: dict, history: dict) -> list[dict]:  # fmt: skip
+           metrics: dict, history: dict, geo=None) -> list[dict]:  # fmt: skip
     """Per-view metrics and ``report.html`` of ``dense (N, 100, 3)`` (export
-    frame), drawn on at most 20K strands (seeded)."""
+    frame), drawn on at most 20K strands (seeded); with the geometry stage's
+    ``geo`` (fit frame), its volume and line field in every view."""
     import trimesh
 
+    from recon.geometry import GeometryConfig
+    from recon.geometry.files import export_matrix
     from recon.metrics import view_metrics
-    from recon.report import write_report
+    from recon.report import LineField, write_report
 
     rng = np.random.default_rng(cfg.run.seed)
     sub = (
@@ -459,8 +462,12 @@ def report(out: Path, views, orients, dense: np.ndarray, align, head, cfg: FitCo
         align.to_capture(np.asarray(head.mesh.vertices)), head.mesh.faces, process=False
     )
     rows = view_metrics(sub_capture, views, orients, head_mesh=mesh)
+    lines = None
+    if geo is not None:  # stage 1b ran with the default settings
+        lines = LineField.from_geometry(geo, export_matrix(align, "capture"),
+                                        GeometryConfig().depth_range_mm)  # fmt: skip
     write_report(
         out, views=views, strands=sub_capture, orientations=orients,
-        metrics=dict(metrics, views=rows), history=history, head_mesh=mesh,
+        metrics=dict(metrics, views=rows), history=history, head_mesh=mesh, line_field=lines,
     )  # fmt: skip
     return rows

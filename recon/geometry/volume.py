@@ -24,7 +24,15 @@ from prior import GroomfitError
 from recon.camera import Camera
 from recon.distortion import project
 
-__all__ = ["Volume", "ViewData", "carve", "hair_volume", "surface_depth", "surface_voxels"]
+__all__ = [
+    "Volume",
+    "ViewData",
+    "carve",
+    "hair_volume",
+    "splat_depth",
+    "surface_depth",
+    "surface_voxels",
+]
 
 _CHUNK = 1 << 20  # voxels projected at a time (bounds memory)
 
@@ -180,20 +188,29 @@ def surface_depth(volume: Volume, camera: Camera, surface: np.ndarray | None = N
 
     Each surface voxel (``surface (M, 3)`` indices, default
     :func:`surface_voxels`) is splatted as a disc of its projected radius at the
-    depth of its front face.
+    depth of its front face (:func:`splat_depth`).
     """
     surface = surface_voxels(volume) if surface is None else surface
+    return splat_depth(volume.centres(surface), 0.5 * volume.voxel, camera)
+
+
+@torch.no_grad()
+def splat_depth(centres: np.ndarray, half: float, camera: Camera) -> np.ndarray:
+    """``(H, W)`` float32 nearest depth (metres, along the optical axis) of cubes
+    of half-edge ``half`` (metres) at ``centres (M, 3)`` seen by ``camera``, each
+    splatted as a disc of its projected half-edge at the depth of its front
+    face; inf where none projects."""
     h, w = camera.height, camera.width
     depth = torch.full((h * w,), float("inf"))
-    if not len(surface):
+    if not len(centres):
         return depth.reshape(h, w).numpy()
-    pts = torch.from_numpy(volume.centres(surface)).float()
+    pts = torch.as_tensor(np.asarray(centres), dtype=torch.float32)
     uv, z = project(pts, camera)
     ok = z > 1e-6
     uv, z = uv[ok], z[ok]
-    radius = float(camera.K[0, 0]) * volume.voxel * 0.5 / z
+    radius = float(camera.K[0, 0]) * half / z
     reach = int(math.ceil(float(radius.max()))) if len(z) else 0
-    front = z - 0.5 * volume.voxel
+    front = z - half
     for du in range(-reach, reach + 1):
         for dv in range(-reach, reach + 1):
             near = (du * du + dv * dv) <= (radius + 0.5) ** 2

@@ -2,7 +2,9 @@
 
 Per view the photo with the projected strands, the orientation-error map and
 the mask comparison (:mod:`recon.report.figures`, numbers from
-:func:`recon.metrics.compare_view` at the report's size); the loss curves
+:func:`recon.metrics.compare_view` at the report's size), and when the
+geometry stage ran, the hair volume's outline and the line field
+(:mod:`recon.report.line_field`); the loss curves
 (:mod:`recon.report.chart`); a turntable (:mod:`recon.report.turntable`); the
 metrics tables (:mod:`recon.report.tables`).
 
@@ -45,6 +47,7 @@ from recon.report.figures import (
     error_image,
     mask_image,
 )
+from recon.report.line_field import HULL_RGB, LINES_RGB, LineField, line_field_image
 from recon.report.tables import fmt_cell, metrics_html, views_table
 from recon.report.turntable import turntable
 from recon.strand_view import (
@@ -120,7 +123,8 @@ def _gradient_css() -> str:
     return ", ".join(f"rgb({r},{g},{b})" for r, g, b in stops)
 
 
-def _html_page(title, summary, metrics_block, views_block, svg, frames, view_blocks) -> str:
+def _html_page(title, summary, metrics_block, views_block, svg, frames, view_blocks,
+               lines: bool = False) -> str:  # fmt: skip
     swatch = '<span class="swatch" style="background: rgb({},{},{})"></span>'
     legend = (
         '<div class="legend">orientation error: 0°<span class="bar" style="background: '
@@ -128,8 +132,14 @@ def _html_page(title, summary, metrics_block, views_block, svg, frames, view_blo
         + swatch.format(*UNMEASURED_RGB) + "in the mask, not compared"
         + " &nbsp; mask: " + swatch.format(*STRANDS_AND_MASK_RGB) + "strands and mask"
         + swatch.format(*STRANDS_ONLY_RGB) + "strands only"
-        + swatch.format(*MASK_ONLY_RGB) + "mask only</div>"
+        + swatch.format(*MASK_ONLY_RGB) + "mask only"
+        + (" &nbsp; geometry: " + swatch.format(*HULL_RGB) + "hair volume outline"
+           + swatch.format(*LINES_RGB) + "line field" if lines else "")
+        + "</div>"
     )  # fmt: skip
+    explain = (" With the geometry stage, the fourth picture shows the outline of the hair "
+               "volume carved from the masks and the 3D line field's points this view could "
+               "have found, each along its tangent." if lines else "")  # fmt: skip
     curves = svg if svg else '<p class="note">no loss history</p>'
     return f"""<!DOCTYPE html>
 <html lang="en">
@@ -151,7 +161,7 @@ def _html_page(title, summary, metrics_block, views_block, svg, frames, view_blo
 <div class="turntable">{frames or '<p class="note">no turntable</p>'}</div>
 <h2>Views</h2>
 <p class="note">Each view: the photo with the projected strands; the strands' orientation
-against the measured orientation map; the strands' footprint against the hair mask.</p>
+against the measured orientation map; the strands' footprint against the hair mask.{explain}</p>
 {legend}
 {view_blocks or '<p class="note">no views</p>'}
 </body>
@@ -166,12 +176,13 @@ def _replace_dir(new: Path, target: Path, trash: Path) -> None:
     os.replace(new, target)
 
 
-def _view_block(i: int, view: View, maps, pts, head_mesh, max_size, images: Path, row) -> str:
-    """Write view ``i``'s three JPEGs into ``images``; returns its HTML block.
+def _view_block(i: int, view: View, maps, pts, head_mesh, max_size, images: Path, row,
+                line_field: LineField | None = None) -> str:  # fmt: skip
+    """Write view ``i``'s JPEGs into ``images``; returns its HTML block.
 
     ``maps`` is the view's ``(theta, conf)``, ``pts`` the map strands, ``row``
     its :func:`recon.metrics.view_metrics` row or None (then the caption gives
-    the numbers at the report's size).
+    the numbers at the report's size); with ``line_field``, a fourth picture.
     """
     cam = view.camera
     h, w = _report_size(cam.height, cam.width, max_size)
@@ -197,6 +208,11 @@ def _view_block(i: int, view: View, maps, pts, head_mesh, max_size, images: Path
          "orientation error"),
         (f"{name}_mask.jpg", mask_image(photo, mask, cmp.footprint), "mask comparison"),
     ]  # fmt: skip
+    shown = None
+    if line_field is not None:
+        depth = None if head_mesh is None else _head_depth(small, head_mesh)
+        geo_rgb, shown = line_field_image(photo, small, line_field, depth, seed=i)
+        files.append((f"{name}_line_field.jpg", geo_rgb, "hair volume and line field"))
     tags = []
     for fname, rgb, alt in files:
         _write_jpeg(images / fname, rgb)
@@ -212,10 +228,23 @@ def _view_block(i: int, view: View, maps, pts, head_mesh, max_size, images: Path
             f"{fmt_cell(cmp.row['orientation_error_deg'])}°, "
             f"mask IoU {fmt_cell(cmp.row['mask_iou'])}"
         )
+    if shown is not None:
+        caption += f", {shown} line points"
     return (
         f'<div class="view"><div class="caption"><b>{html.escape(view.stem)}</b> '
         f"&mdash; {caption}</div>{''.join(tags)}</div>"
     )
+
+
+def _head_depth(camera, head_mesh) -> np.ndarray:
+    """``(H, W)`` depth of the head mesh in ``camera`` (inf where none)."""
+    import torch
+
+    from recon.project import head_depth
+
+    verts = torch.as_tensor(np.asarray(head_mesh.vertices), dtype=torch.float64)
+    faces = torch.as_tensor(np.asarray(head_mesh.faces))
+    return head_depth(camera, verts, faces).numpy()
 
 
 def _turntable_html(pts, views, frames: int, max_size: int, head_mesh, images: Path) -> str:
@@ -249,6 +278,7 @@ def write_report(
     metrics: dict,
     history: dict[str, list[float]],
     head_mesh=None,
+    line_field: LineField | None = None,
     title: str = "groomfit reconstruction",
     turntable_frames: int = 8,
     max_size: int = 384,
@@ -276,6 +306,8 @@ def write_report(
         metrics: the reconstruction's numbers (JSON-like; None/NaN allowed).
         history: stage name -> per-iteration total loss (may be empty).
         head_mesh: optional head mesh in the capture frame.
+        line_field: optional :class:`recon.report.line_field.LineField` of the
+            geometry stage (capture frame): drawn as a fourth picture per view.
         title: page title.
         turntable_frames: number of turntable frames (0: none).
         max_size: longest side of the report's images, pixels.
@@ -302,7 +334,7 @@ def write_report(
         map_pts = pts[strand_subset(len(pts), REPORT_MAP_STRANDS, 1)]
         blocks = [
             _view_block(i, view, maps[i], map_pts, head_mesh, max_size, images,
-                        by_stem.get(view.stem))
+                        by_stem.get(view.stem), line_field)
             for i, view in enumerate(views)
         ]  # fmt: skip
         frames = _turntable_html(pts, views, int(turntable_frames), int(max_size), head_mesh,
@@ -321,6 +353,7 @@ def write_report(
             svg,
             frames,
             "\n".join(blocks),
+            lines=line_field is not None,
         )
         (work / "report.html").write_text(page, encoding="utf-8")
         _replace_dir(images, out / "report", work / "old-report")

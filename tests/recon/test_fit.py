@@ -117,10 +117,13 @@ def test_resume_after_an_interrupt_equals_an_uninterrupted_run(capture, tmp_path
 def test_prior_free_and_hairstyle_only_modes(capture, tmp_path):
     from safetensors.torch import load_file
 
-    # growing strands needs the geometry stage, not its 3D terms
-    cfg = _tiny_config(prior="none", grow=True)
+    # growing strands needs the geometry stage, not its 3D terms; the report then
+    # shows its volume and line field in every view
+    cfg = _tiny_config(prior="none", grow=True, report=True)
     pts = reconstruct(capture, tmp_path / "p", cfg, progress=False)
     assert (tmp_path / "p" / "geometry" / "lines.ply").is_file()
+    pictures = sorted((tmp_path / "p" / "report").glob("*_line_field.jpg"))
+    assert len(pictures) == len(pts.metrics["views"]) > 0
     assert pts.metrics["growth"]["strands"] == pts.strands
     assert "line" not in pts.metrics["final_terms"]
     assert "strands" in pts.metrics["history"] and "hairstyle" not in pts.metrics["history"]

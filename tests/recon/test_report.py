@@ -146,3 +146,70 @@ def test_write_report_linear_scale_and_bad_inputs(scene, tmp_path):
             **(kw | {"strands": strands[0]}),
         )  # fmt: skip
     assert not (tmp_path / "x" / "report.html").exists()
+
+
+def _ball_field(radius=0.05, voxel=0.004):
+    """A solid ball's :class:`LineField` at the origin: every voxel centre within
+    ``radius`` occupied, line points on its surface, tangents along +y."""
+    from recon.geometry.volume import Volume, surface_voxels
+    from recon.report.line_field import LineField
+
+    n = int(np.ceil(2 * radius / voxel)) + 3
+    origin = -np.full(3, voxel * (n - 1) / 2)
+    grid = origin + voxel * np.stack(np.meshgrid(*[np.arange(n)] * 3, indexing="ij"), -1)
+    vol = Volume(np.linalg.norm(grid, axis=-1) <= radius, origin, voxel)
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(400, 3))
+    pts *= radius / np.linalg.norm(pts, axis=1, keepdims=True)
+    tan = np.cross(pts, [0.0, 0.0, 1.0]) + 1e-9
+    tan /= np.linalg.norm(tan, axis=1, keepdims=True)
+    hull = vol.centres(surface_voxels(vol))
+    return LineField(pts, tan, hull, voxel, 0.01)
+
+
+def test_line_field_picture_outlines_the_volume_and_hides_the_far_side():
+    from recon.camera import orbit_cameras
+    from recon.report.line_field import HULL_RGB, LINES_RGB, line_field_image
+
+    field = _ball_field()
+    cam = orbit_cameras(1, 96, target=(0.0, 0.0, 0.0), elevations_deg=(0.0,), distance=0.3)[0]
+    photo = np.full((96, 96, 3), 200, np.uint8)
+    rgb, shown = line_field_image(photo, cam, field, max_points=10_000)
+    # what the camera sees of the ball (c . p > r^2), and nothing more than the 1 cm
+    # search depth behind its front
+    seen = int((field.points @ cam.center > 0.05**2).sum())
+    towards = cam.center / np.linalg.norm(cam.center)
+    assert seen * 0.9 < shown <= int((field.points @ towards > -0.02).sum())
+    # the outline: hull-coloured pixels on a ring at the ball's projected radius
+    import torch
+
+    from recon.distortion import project
+
+    uv, z = project(torch.zeros(1, 3, dtype=torch.float64), cam)
+    r_px = float(cam.K[0, 0]) * 0.05 / float(z[0])
+    v, u = np.mgrid[:96, :96]
+    dist = np.hypot(u - float(uv[0, 0]), v - float(uv[0, 1]))
+    hull_px = np.abs(rgb.astype(int) - HULL_RGB).sum(-1) < 60
+    assert hull_px.sum() > 20 and np.abs(dist[hull_px] - r_px).max() < 3.0
+    lines_px = np.abs(rgb.astype(int) - LINES_RGB).sum(-1) < 90
+    assert lines_px.any() and dist[lines_px].max() < r_px + 3
+    assert (rgb[dist > r_px + 4] == 70).all()  # the photo, dimmed to 0.35
+    # a head in front of everything hides every point; the subset is capped
+    _, hidden = line_field_image(photo, cam, field, np.zeros((96, 96), np.float32))
+    assert hidden == 0
+    capped, again = line_field_image(photo, cam, field, max_points=10)
+    assert again == shown and lines_px.sum() > (
+        np.abs(capped.astype(int) - LINES_RGB).sum(-1) < 90).sum()  # fmt: skip
+    with pytest.raises(ValueError, match="photo must be"):
+        line_field_image(photo[:50], cam, field)
+
+
+def test_report_draws_the_line_field_when_given(scene, tmp_path):
+    strands, head, views, orients = scene
+    field = _ball_field()
+    page = write_report(tmp_path, views=views[:2], strands=strands, orientations=orients[:2],
+                        metrics={}, history={}, head_mesh=head, turntable_frames=0,
+                        max_size=48, line_field=field).read_text()  # fmt: skip
+    refs = _image_refs(page)
+    assert len(refs) == 8 and sum("line_field" in r for r in refs) == 2
+    assert "line field" in page and "line points" in page and "hair volume outline" in page
