@@ -63,6 +63,11 @@ def add_parser(sub) -> None:
         help="shrink photos whose longer side exceeds N pixels for feature extraction "
         "(default 3200; cameras stay full size)",
     )  # fmt: skip
+    p.add_argument(
+        "--keep-failed", action="store_true",
+        help="when SfM fails, keep what calibrate wrote (the copied photos, colmap/database.db) "
+        "to look at; by default a failed run removes it",
+    )  # fmt: skip
     p.add_argument("--json", action="store_true", help="print a summary as JSON")
     p.set_defaults(run=run)
 
@@ -88,6 +93,7 @@ def run(args) -> int:
             max_image_size=args.max_image_size,
             matcher=args.matcher,
             progress=not args.json,
+            keep_failed=args.keep_failed,
         )
     for w in caught:
         print(f"groomfit calibrate: warning: {w.message}", file=sys.stderr)

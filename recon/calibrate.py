@@ -12,6 +12,11 @@ reads::
       colmap/database.db COLMAP's features and matches (kept for debugging)
       colmap/models/<i>/ every model the mapper found (sparse/0 is one of them)
 
+When SfM fails (or anything else stops it), calibrate removes what it wrote
+-- the copied photos and masks, ``colmap/``, ``sparse/`` and the output folder
+if it made it -- so a failed run leaves no half capture behind;
+``keep_failed`` keeps them to look at COLMAP's database.
+
 Known intrinsics are given in groomfit's convention (pixel centres at integer
 coordinates, SPEC §2); they are converted to COLMAP's (centres at half-integers)
 here, written into the database as the cameras' prior, and held fixed during
@@ -192,6 +197,26 @@ def _prepare_output(out: Path, images_dir: Path, masks_dir: Path | None) -> tupl
         if (out / name).exists() and not keep.get(name):
             shutil.rmtree(out / name)
     return images_in_place, masks_in_place
+
+
+@contextlib.contextmanager
+def _removed_on_failure(out: Path, written: list[str], made_out: bool, keep: bool):
+    """On any exception in the block, remove ``out/<written>`` (and ``out`` when
+    ``made_out`` and it is left empty) unless ``keep``; a
+    :class:`GroomfitError` then says what happened to the files."""
+    try:
+        yield
+    except BaseException as e:
+        if not keep:
+            for name in written:
+                shutil.rmtree(out / name, ignore_errors=True)
+            if made_out and out.is_dir() and not any(out.iterdir()):
+                out.rmdir()
+        if not isinstance(e, GroomfitError):
+            raise
+        what = (f"its files are kept in {out}" if keep else
+                f"what it wrote to {out} is removed; --keep-failed keeps it")  # fmt: skip
+        raise GroomfitError(f"{e} ({what})") from None
 
 
 @contextlib.contextmanager
@@ -411,6 +436,7 @@ def calibrate(
     matcher: str = "exhaustive",
     progress: bool = True,
     seed: int = 0,
+    keep_failed: bool = False,
 ) -> CalibrationResult:
     """Run SfM on the photos in ``images_dir`` and write a capture folder ``out_dir``.
 
@@ -436,6 +462,8 @@ def calibrate(
         progress: print one line per stage (and COLMAP's warnings and errors) on
             stderr; False keeps COLMAP silent.
         seed: COLMAP's random seed (RANSAC, mapping), for repeatable runs.
+        keep_failed: on failure keep what was written (module docstring);
+            by default it is removed.
 
     Returns:
         a :class:`CalibrationResult`. Warns when fewer than 90 % of the photos
@@ -459,44 +487,56 @@ def calibrate(
         _camera_params(camera_model, size, intrinsics)  # validate early
     masks = _check_masks(Path(masks_dir), by_stem) if masks_dir is not None else []
 
+    made_out = not out.exists()
     images_in_place, masks_in_place = _prepare_output(
         out, images_dir, Path(masks_dir) if masks_dir is not None else None
     )
-    if not images_in_place:
-        _progress(progress, f"copying {len(photos)} photos to {out / 'images'}")
-        _copy_files(photos, out / "images")
-    if masks and not masks_in_place:
-        _copy_files(masks, out / "masks")
-    colmap_dir = out / "colmap"
-    colmap_dir.mkdir(parents=True, exist_ok=True)
-    database = colmap_dir / "database.db"
-    names = [p.name for p in photos]
+    written = ["colmap", "sparse"] + ["images"] * (not images_in_place)
+    written += ["masks"] * (bool(masks) and not masks_in_place)
+    with _removed_on_failure(out, written, made_out, keep_failed):
+        if not images_in_place:
+            _progress(progress, f"copying {len(photos)} photos to {out / 'images'}")
+            _copy_files(photos, out / "images")
+        if masks and not masks_in_place:
+            _copy_files(masks, out / "masks")
+        colmap_dir = out / "colmap"
+        colmap_dir.mkdir(parents=True, exist_ok=True)
+        database = colmap_dir / "database.db"
+        names = [p.name for p in photos]
 
-    pycolmap.set_random_seed(seed)
-    pinned = intrinsics is not None or focal is not None
-    with _colmap_log(1 if progress else 3):
-        _extract(
-            database, out / "images", names, camera_model, single_camera, max_image_size, progress
-        )
-        if pinned:
-            _pin_cameras(database, camera_model, intrinsics, focal)
-        _match(database, matcher, progress)
-        _progress(progress, "incremental mapping")
-        models_dir = colmap_dir / "models"
-        models = _map(database, out / "images", models_dir, pinned, intrinsics is not None, seed)
+        pycolmap.set_random_seed(seed)
+        pinned = intrinsics is not None or focal is not None
+        with _colmap_log(1 if progress else 3):
+            _extract(
+                database,
+                out / "images",
+                names,
+                camera_model,
+                single_camera,
+                max_image_size,
+                progress,
+            )
+            if pinned:
+                _pin_cameras(database, camera_model, intrinsics, focal)
+            _match(database, matcher, progress)
+            _progress(progress, "incremental mapping")
+            models_dir = colmap_dir / "models"
+            models = _map(
+                database, out / "images", models_dir, pinned, intrinsics is not None, seed
+            )
 
-    best = None
-    if models:
-        best = max(models.values(), key=lambda r: (r.num_reg_images(), r.num_points3D()))
-    if best is None or best.num_reg_images() == 0:
-        raise GroomfitError(
-            f"{images_dir}: SfM registered none of the {len(photos)} photos; {_TRY}"
-        )
-    result = _summarise(images_dir, out, best, names, models, models_dir, progress, start)
-    if not (out / "masks").is_dir():
-        _progress(
-            progress,
-            f"no masks/ in {out}: add hair masks there (or pass --masks) or run "
-            "`groomfit reconstruct --auto-masks` for approximate automatic masks",
-        )
-    return result
+        best = None
+        if models:
+            best = max(models.values(), key=lambda r: (r.num_reg_images(), r.num_points3D()))
+        if best is None or best.num_reg_images() == 0:
+            raise GroomfitError(
+                f"{images_dir}: SfM registered none of the {len(photos)} photos; {_TRY}"
+            )
+        result = _summarise(images_dir, out, best, names, models, models_dir, progress, start)
+        if not (out / "masks").is_dir():
+            _progress(
+                progress,
+                f"no masks/ in {out}: add hair masks there (or pass --masks) or run "
+                "`groomfit reconstruct --auto-masks` for approximate automatic masks",
+            )
+        return result

@@ -113,8 +113,9 @@ def test_focal_is_written_to_every_per_image_camera(tmp_path):
     and its own centre (COLMAP half-pixel convention) as a prior; SfM then fails
     on these blank photos but the database keeps the cameras."""
     images = write_photos(tmp_path / "mixed", [(64, 64), (48, 80), (64, 96)])
-    with pytest.raises(GroomfitError, match="registered none"):
-        calibrate(images, tmp_path / "out", focal=77.0, single_camera=False, progress=False)
+    with pytest.raises(GroomfitError, match="registered none.*kept in"):
+        calibrate(images, tmp_path / "out", focal=77.0, single_camera=False, progress=False,
+                  keep_failed=True)  # fmt: skip
     db = pycolmap.Database.open(str(tmp_path / "out" / "colmap" / "database.db"))
     try:
         cams = sorted(db.read_all_cameras(), key=lambda c: c.width)
@@ -133,19 +134,40 @@ def test_parse_intrinsics():
 
 def test_in_place_and_rerun_keep_the_inputs(tmp_path):
     """IMAGES = CAPTURE/images (masks already in CAPTURE/masks) is calibrated in
-    place; a rerun over an earlier output replaces only what calibrate wrote."""
+    place; a rerun over an earlier output replaces only what calibrate wrote
+    (the failures keep their files, so that there is an earlier output)."""
     cap = tmp_path / "cap"
     write_photos(cap / "images", SQUARE)
     write_photos(cap / "masks", SQUARE, value=200)
     for _ in range(2):  # the blank photos fail in SfM, after the folder is prepared
         with pytest.raises(GroomfitError, match="registered none"):
-            calibrate(cap / "images", cap, progress=False)
+            calibrate(cap / "images", cap, progress=False, keep_failed=True)
         assert sorted(p.name for p in (cap / "images").iterdir()) == ["p0.png", "p1.png", "p2.png"]
         assert len(list((cap / "masks").iterdir())) == 3
         assert (cap / "colmap" / "database.db").is_file()
     other = write_photos(tmp_path / "other", SQUARE, value=10)
     with pytest.raises(GroomfitError, match="registered none"):  # earlier output: overwritten
-        calibrate(other, cap, masks_dir=cap / "masks", progress=False)
+        calibrate(other, cap, masks_dir=cap / "masks", progress=False, keep_failed=True)
     assert cv2.imread(str(cap / "images" / "p0.png"))[0, 0, 0] == 10
     with pytest.raises(GroomfitError, match="lies inside"):
         calibrate(write_photos(cap / "images" / "sub", SQUARE), cap, progress=False)
+
+
+def test_a_failed_run_removes_what_it_wrote_and_only_that(tmp_path):
+    """SfM fails on blank photos: a new output folder is gone again; in a capture
+    folder calibrated in place, the photos and masks stay and nothing else is left."""
+    images = write_photos(tmp_path / "blank", [(64, 64)] * 3)
+    out = tmp_path / "new" / "capture"
+    with pytest.raises(GroomfitError, match="registered none.*removed; --keep-failed"):
+        calibrate(images, out, progress=False)
+    assert not out.exists() and sorted(p.name for p in images.iterdir()) == [
+        "p0.png", "p1.png", "p2.png"]  # fmt: skip
+    cap = tmp_path / "cap"
+    write_photos(cap / "images", [(64, 64)] * 3)
+    (cap / "masks").mkdir()
+    (cap / "masks" / "p0.png").write_bytes(b"mine")
+    (cap / "notes.txt").write_text("mine")
+    before = sorted(str(p.relative_to(cap)) for p in cap.rglob("*"))
+    with pytest.raises(GroomfitError, match="removed"):
+        calibrate(cap / "images", cap, progress=False)
+    assert sorted(str(p.relative_to(cap)) for p in cap.rglob("*")) == before
