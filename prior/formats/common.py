@@ -136,7 +136,9 @@ def guess_units(points: np.ndarray) -> str:
     """
     if len(points) == 0:
         return "m"
-    diag = float(np.linalg.norm(np.ptp(np.asarray(points, dtype=np.float64), axis=0)))
+    pts = np.asarray(points)  # min/max in the file's precision: no float64 copy of a big groom
+    lo, hi = pts.min(axis=0).astype(np.float64), pts.max(axis=0).astype(np.float64)
+    diag = float(np.linalg.norm(hi - lo))
     if diag < 5.0:
         return "m"
     if diag < 200.0:

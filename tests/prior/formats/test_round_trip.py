@@ -90,3 +90,26 @@ def test_stored_units_win_and_given_units_override(tmp_path):
     assert how == "stored" and scale == 0.001
     _, scale, how = read_curves_with_units(path, units="cm")
     assert how == "given" and scale == 0.01
+
+
+@pytest.mark.parametrize("block", [1 << 20, 7, 1])
+def test_data_reader_gathers_ragged_strands_in_blocks(tmp_path, monkeypatch, block):
+    """The .data reader's block-wise gather (bounded memory) and its one-copy path
+    for equal counts give exactly the stored vertices, empty strands skipped."""
+    import struct
+
+    import prior.formats.usc_data as usc
+
+    monkeypatch.setattr(usc, "_BLOCK", block)
+    rng = np.random.default_rng(1)
+    for counts in (rng.integers(0, 30, 400), np.full(50, 12)):
+        pts = rng.normal(size=(int(counts.sum()), 3)).astype("<f4")
+        parts, o = [struct.pack("<i", len(counts))], 0
+        for n in counts:
+            parts += [struct.pack("<i", int(n)), pts[o : o + n].tobytes()]
+            o += n
+        path = tmp_path / "g.data"
+        path.write_bytes(b"".join(parts))
+        curves, scale = usc.read(path)
+        assert scale is None and list(curves.counts) == [int(n) for n in counts if n > 0]
+        np.testing.assert_array_equal(curves.points, pts)
