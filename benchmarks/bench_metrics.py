@@ -14,6 +14,10 @@ per strand plus a small jitter per point:
 Every case is scored by :func:`recon.metrics.scores` (exact, all points) in a
 fresh process, which reports its wall and CPU seconds and its peak RSS (the
 loaded inputs included). Goal: < 30 s per case on 2 cores.
+
+``--out`` replaces only the table this script writes: the file's later
+sections (from its first ``## `` heading on, measurements made by hand with
+the commands they name) are kept.
 """
 
 from __future__ import annotations
@@ -111,8 +115,18 @@ def main(category: str, out: Path | None) -> list[dict]:
                 f"{r['f1_2mm_20deg']:.3f} / {r['f1_3mm_30deg']:.3f} / {r['f1_4mm_40deg']:.3f} | "
                 f"{r['chamfer_mm']:.2f} |"
             )
-        out.write_text("\n".join(lines) + "\n")
+        out.write_text("\n".join(lines) + "\n" + _later_sections(out))
     return rows
+
+
+def _later_sections(path: Path) -> str:
+    """The part of ``path`` from its first ``## `` heading on (with a blank line
+    before it), or "" when there is none or no file."""
+    if not path.is_file():
+        return ""
+    text = path.read_text()
+    at = text.find("\n## ")
+    return "" if at < 0 else "\n" + text[at + 1 :]
 
 
 if __name__ == "__main__":
