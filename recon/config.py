@@ -237,7 +237,7 @@ class DenseFitConfig:
         "Adam step of the field (cm), cosine decay to 0 over the steps"))  # fmt: skip
     dense_smooth_weight: float = field(default=0.03, metadata=_help(
         "the field's smoothness, per cm²"))  # fmt: skip
-    grow: bool = field(default=False, metadata=_help(
+    grow: bool = field(default=True, metadata=_help(
         "stage 5b: a strand the 3D line field contradicts is replaced by one grown from its "
         "root through the line field, when the line field confirms that one (runs stage 1b, "
         "the geometry; its 3D terms only with --geometry)"))  # fmt: skip

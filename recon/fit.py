@@ -179,7 +179,8 @@ def _reconstruct(capture_dir, out_dir, cfg: FitConfig, resume, overwrite, progre
         run.finish("align", t0, alignment={"method": align.method, "cost": float(align.cost)})
     head = prior.head
     t0, geo = time.perf_counter(), None  # (1b)
-    if cfg.objective.geometry or cfg.dense.grow:
+    grow = cfg.dense.grow and _can_grow(views, cfg, run)
+    if cfg.objective.geometry or grow:
         folder.claim("geometry")
         geo = stages.geometry(views, orients, align, head, out, run, cfg.run.export_frame)
         if not run.done("geometry"):
@@ -208,7 +209,8 @@ def _reconstruct(capture_dir, out_dir, cfg: FitConfig, resume, overwrite, progre
                    final_loss=round(float(final_total), 5))  # fmt: skip
 
     folder.claim("groom.data")
-    dense = _densify_and_fit(prior, guides, present, objective, align, geo, cfg, run, out)  # (4, 5)
+    dense = _densify_and_fit(prior, guides, present, objective, align, geo if grow else None, cfg,
+                             run, out)  # (4, 5)  # fmt: skip
 
     t0 = time.perf_counter()  # (6)
     folder.claim("groom.usd", "groom.abc", "guides.usd", "codes.safetensors", "metrics.json")
@@ -288,9 +290,34 @@ def _densify_and_fit(prior, guides, present, objective, align, geo, cfg: FitConf
     return dense_out
 
 
+def _can_grow(views, cfg: FitConfig, run: RunState) -> bool:
+    """Whether stage 5b can run: the line field needs views that agree on a point
+    (stage 1b's ``min_inliers``). When it cannot, the fit goes on without it
+    and says so (``--geometry``, asked for by name, fails instead)."""
+    from recon.geometry import GeometryConfig
+
+    need = GeometryConfig().min_inliers
+    if len(views) >= need or cfg.objective.geometry:
+        return True
+    _warn(run, f"{len(views)} view(s): growing strands through the 3D line field needs at "
+               f"least {need}; stage 5b is skipped")  # fmt: skip
+    return False
+
+
+def _warn(run: RunState, message: str) -> None:
+    """A warning shown as usual and kept for metrics.json."""
+    warnings.warn(message, stacklevel=3)
+    if message not in run.state["warnings"]:
+        run.state["warnings"].append(message)
+
+
 def _grown(points: np.ndarray, geo, head, cfg: FitConfig, run: RunState) -> np.ndarray:
-    """``points (N, 100, 3)`` (fit frame) after stage 5b when ``--grow`` is on."""
-    if not cfg.dense.grow:
+    """``points (N, 100, 3)`` (fit frame) after stage 5b when it is on (``geo``
+    is None when it cannot run)."""
+    if not cfg.dense.grow or geo is None:
+        return points
+    if not len(geo.points):
+        _warn(run, "the 3D line field found no points: stage 5b (growing strands) is skipped")
         return points
     t0 = time.perf_counter()
     grown, summary = stages.grow_strands(points, geo, head,

@@ -21,10 +21,13 @@ orientation-field hair capture does (strands traced from the scalp through a
 * :func:`evidence`: how much of a strand the line field confirms minus how
   much it contradicts (millimetres): a point within ``radius`` of a line
   point agrees when the tangents are within ``max_angle`` (of any of the
-  4 nearest such line points), disagrees otherwise; a point outside the
-  volume by more than ``radius`` disagrees. Unseen points count for
+  4 nearest such line points), disagrees otherwise. Unseen points count for
   neither, so a strand is not rewarded for being short or penalised for
-  running through the unseen inside.
+  running through the unseen inside. Lying outside the volume is no
+  evidence: the masks that carve it miss sparse hair (thin tips, loose
+  strands), and there the fitted strands are right (long_wavy: the
+  strands replaced for lying outside were 88 % precise, their grown
+  replacements 50 %); the fit's mask terms judge the silhouette already.
 * :func:`choose`: the fitted strand stands unless the line field
   contradicts it; then a grown strand the line field confirms replaces it.
 
@@ -53,7 +56,6 @@ class OrientationField:
     """
 
     def __init__(self, volume, points: np.ndarray, tangents: np.ndarray, k: int = 16) -> None:
-        from scipy.ndimage import distance_transform_edt
         from scipy.spatial import cKDTree
 
         points = np.asarray(points, np.float64).reshape(-1, 3)
@@ -79,10 +81,6 @@ class OrientationField:
             for e, (a, b) in enumerate(_PAIRS):
                 tensors[c[:, 0], c[:, 1], c[:, 2], e] = (w * t[..., a] * t[..., b]).sum(1)
         self.tensors = torch.from_numpy(tensors)
-        # metres from each cell to the nearest hair voxel (0 inside)
-        self.distance = torch.from_numpy(
-            (distance_transform_edt(~volume.occupied) * self.voxel).astype(np.float32)
-        )
 
     def _cells(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         size = torch.as_tensor(self.occupied.shape)
@@ -94,15 +92,6 @@ class OrientationField:
         """``(N,)`` bool: ``x (N, 3)`` lies in an occupied voxel."""
         i, ok = self._cells(x)
         return ok & self.occupied[i[:, 0], i[:, 1], i[:, 2]]
-
-    def beyond(self, x: torch.Tensor, margin: float) -> torch.Tensor:
-        """``(N,)`` bool: ``x (N, 3)`` lies more than ``margin`` metres (to
-        the voxel) from the hair volume. Beyond the grid, the distance is the
-        nearest edge cell's plus the way there."""
-        i, ok = self._cells(x)
-        d = self.distance[i[:, 0], i[:, 1], i[:, 2]]
-        way = (x.float() - (self.origin + self.voxel * i.float())).norm(dim=-1)
-        return torch.where(ok, d, d + way) > margin
 
     def tensor(self, x: torch.Tensor) -> torch.Tensor:
         """``(N, 3, 3)`` structure tensors at ``x (N, 3)`` (zero outside the volume)."""
@@ -202,8 +191,7 @@ def evidence(strands: list[np.ndarray], field: OrientationField, lines, tangents
     j = np.where(found, j.reshape(len(pts), -1), 0)
     cos = np.abs(np.einsum("pc,pkc->pk", tan, tangents[j]))
     agree = (found & (cos >= np.cos(np.radians(max_angle)))).any(1)
-    out = field.beyond(torch.from_numpy(pts), radius).numpy()
-    score = w * ((agree & ~out).astype(np.float64) - ((seen & ~agree) | out))
+    score = w * (agree.astype(np.float64) - (seen & ~agree))
     return np.add.reduceat(score, np.concatenate([[0], np.cumsum(counts)[:-1]]))
 
 

@@ -5,10 +5,11 @@ seconds, and the CLI in this process."""
 from __future__ import annotations
 
 FAST = ["--hairstyle-steps", 2, "--strand-steps", 2, "--candidates", 2, "--no-bank",
-        "--duplicates", 1, "--wisps", 0, "--max-image-size", 96, "--no-report"]  # fmt: skip
+        "--duplicates", 1, "--wisps", 0, "--max-image-size", 96, "--no-report", "--no-grow"]  # fmt: skip
 """``groomfit reconstruct`` flags for a seconds-long fit of :func:`capture`. Without
 the procedural bank: scoring its 56 candidates was half of each fit (its wiring is
-tests/recon/test_hairstyle_bank.py's)."""
+tests/recon/test_hairstyle_bank.py's), and without stage 5b (its geometry stage
+is most of a tiny fit; tests/recon/test_fit.py runs it)."""
 
 
 def cli(*argv) -> int:

@@ -157,7 +157,7 @@ def _config(**kw):
     base = dict(
         candidates=2, bank=False, hairstyle_steps=3, strand_steps=3, dense_steps=6,
         dense_strands=300, checkpoint_every=2, coverage_pixels=200, point_stride=9,
-        interpolate=0, max_image_size=96, report=False,
+        interpolate=0, max_image_size=96, report=False, grow=False,
         refine=RefineConfig(noise=0.0, wisps=0, duplicates=1),
     )  # fmt: skip
     base.update(kw)

@@ -23,6 +23,7 @@ def _tiny_config(**kw):
     base = dict(
         candidates=3, bank=False, hairstyle_steps=6, strand_steps=6,
         checkpoint_every=2, coverage_pixels=200, point_stride=9, interpolate=0, max_image_size=96, report=False,
+        grow=False,
         refine=RefineConfig(noise=0.0, wisps=0, duplicates=1, penetration=False),
     )  # fmt: skip
     base.update(kw)
@@ -218,3 +219,18 @@ def test_a_fresh_start_clears_old_outputs_and_bad_input_leaves_them(capture, tmp
     reconstruct(capture, out, _tiny_config(report=False), overwrite=True, progress=False)
     assert not (out / "report.html").exists() and not (out / "report").exists()
     assert (out / "groom.usd").is_file()
+
+
+def test_stage_5b_steps_aside_where_the_line_field_cannot_be_made(tmp_path):
+    """On by default, growing strands needs 3 views that agree on a point: with two
+    the fit goes on without it and says so; --geometry, asked for by name, fails."""
+    from tests.conftest import tiny_capture
+
+    two = tiny_capture(tmp_path / "two", "bob", 3, 800, views=2)
+    with pytest.warns(UserWarning, match="stage 5b is skipped"):
+        run = reconstruct(two, tmp_path / "out", _tiny_config(grow=True), progress=False)
+    assert any("stage 5b is skipped" in w for w in run.metrics["warnings"])
+    assert run.metrics.get("growth") is None and run.strands > 0
+    assert not (tmp_path / "out" / "geometry").exists()
+    with pytest.raises(GroomfitError, match="at least 3"):
+        reconstruct(two, tmp_path / "geo", _tiny_config(geometry=True), progress=False)

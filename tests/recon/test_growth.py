@@ -79,17 +79,11 @@ def test_evidence_counts_confirmed_minus_contradicted_millimetres(box):
     across = np.stack([np.full(11, 0.0005), np.full(11, 0.1), np.linspace(0.01, 0.012, 11)], 1)
     unseen = np.stack([np.full(51, 0.02), np.linspace(0.15, 0.05, 51), np.full(51, 0.02)], 1)
     outside = unseen + np.array([0.0, 0.3, 0.0])  # above the box
-    top = vol.bounds()[1][1]
-    # lying on the volume's top, 2 mm from its voxel centres: within the 3 mm a point may stray
-    grazing = np.stack(
-        [np.linspace(0.01, 0.03, 21), np.full(21, top + 0.001), np.full(21, 0.02)], 1
-    )
-    e = evidence([along, across, unseen, outside, grazing], field, lines, tan)
-    assert e[4] == 0.0
+    e = evidence([along, across, unseen, outside], field, lines, tan)
     assert e[0] == pytest.approx(100.0, abs=1e-6)  # 10 cm on the surface, along its lines
     assert e[1] == pytest.approx(-2.0, abs=1e-6)  # 2 mm across them
     assert e[2] == 0.0  # inside, no line point near: neither
-    assert e[3] == pytest.approx(-100.0, abs=1e-6)
+    assert e[3] == 0.0  # outside the volume, where the masks may have missed sparse hair
     assert choose([across, along], [along, across], field, lines, tan).tolist() == [True, False]
     # an unconfirmed grown strand (a stump) does not replace even a contradicted one
     assert choose([across], [unseen[:2]], field, lines, tan).tolist() == [False]
