@@ -380,7 +380,7 @@ def grow_strands(points: np.ndarray, geo, head, *, penetration: bool = True,
         part = torch.as_tensor(points[i : i + chunk], dtype=torch.float32)
         grown = grow(field, part[:, 0], part[:, 3] - part[:, 0], max_length=max_length)
         fitted = [p.astype(np.float64) for p in part.numpy()]
-        better = choose(fitted, grown, field, lines, tangents)
+        better = choose(fitted, grown, lines, tangents)
         if better.any():
             new = [g for g, b in zip(grown, better, strict=True) if b]
             flat, _ = resample_polylines(np.concatenate(new), np.array([len(g) for g in new]),

@@ -161,8 +161,8 @@ def _point_weights(p: np.ndarray) -> np.ndarray:
     return 0.5 * (np.concatenate([seg, [0.0]]) + np.concatenate([[0.0], seg]))
 
 
-def evidence(strands: list[np.ndarray], field: OrientationField, lines, tangents: np.ndarray,
-             radius: float = 0.003, max_angle: float = 30.0, near: int = 4) -> np.ndarray:  # fmt: skip
+def evidence(strands: list[np.ndarray], lines, tangents: np.ndarray, radius: float = 0.003,
+             max_angle: float = 30.0, near: int = 4) -> np.ndarray:  # fmt: skip
     """``(N,)`` millimetres of each polyline ``(L_i, 3)`` the line field confirms
     minus those it contradicts (module docstring).
 
@@ -195,8 +195,8 @@ def evidence(strands: list[np.ndarray], field: OrientationField, lines, tangents
     return np.add.reduceat(score, np.concatenate([[0], np.cumsum(counts)[:-1]]))
 
 
-def choose(fitted: list[np.ndarray], grown: list[np.ndarray], field: OrientationField,
-           lines, tangents: np.ndarray) -> np.ndarray:  # fmt: skip
+def choose(fitted: list[np.ndarray], grown: list[np.ndarray], lines,
+           tangents: np.ndarray) -> np.ndarray:  # fmt: skip
     """``(N,)`` bool: the grown strand replaces the fitted one.
 
     The fitted strand carries the prior, so it stands unless the line field
@@ -208,6 +208,4 @@ def choose(fitted: list[np.ndarray], grown: list[np.ndarray], field: Orientation
     one that hugs the surface (bob: -0.04 F1)."""
     if len(fitted) != len(grown):
         raise ValueError(f"{len(fitted)} fitted strands but {len(grown)} grown")
-    return (evidence(grown, field, lines, tangents) > 0) & (
-        evidence(fitted, field, lines, tangents) < 0
-    )
+    return (evidence(grown, lines, tangents) > 0) & (evidence(fitted, lines, tangents) < 0)

@@ -79,21 +79,21 @@ def test_evidence_counts_confirmed_minus_contradicted_millimetres(box):
     across = np.stack([np.full(11, 0.0005), np.full(11, 0.1), np.linspace(0.01, 0.012, 11)], 1)
     unseen = np.stack([np.full(51, 0.02), np.linspace(0.15, 0.05, 51), np.full(51, 0.02)], 1)
     outside = unseen + np.array([0.0, 0.3, 0.0])  # above the box
-    e = evidence([along, across, unseen, outside], field, lines, tan)
+    e = evidence([along, across, unseen, outside], lines, tan)
     assert e[0] == pytest.approx(100.0, abs=1e-6)  # 10 cm on the surface, along its lines
     assert e[1] == pytest.approx(-2.0, abs=1e-6)  # 2 mm across them
     assert e[2] == 0.0  # inside, no line point near: neither
     assert e[3] == 0.0  # outside the volume, where the masks may have missed sparse hair
-    assert choose([across, along], [along, across], field, lines, tan).tolist() == [True, False]
+    assert choose([across, along], [along, across], lines, tan).tolist() == [True, False]
     # an unconfirmed grown strand (a stump) does not replace even a contradicted one
-    assert choose([across], [unseen[:2]], field, lines, tan).tolist() == [False]
+    assert choose([across], [unseen[:2]], lines, tan).tolist() == [False]
     # a fitted strand the line field does not contradict stands, even against
     # a grown one it confirms more
-    assert choose([along[:11], unseen], [along, along], field, lines, tan).tolist() == [False] * 2
+    assert choose([along[:11], unseen], [along, along], lines, tan).tolist() == [False] * 2
     with pytest.raises(ValueError, match=">= 2 points"):
-        evidence([along[:1]], field, lines, tan)
+        evidence([along[:1]], lines, tan)
     with pytest.raises(ValueError, match="fitted"):
-        choose([along], [], field, lines, tan)
+        choose([along], [], lines, tan)
 
 
 def test_stage_5b_keeps_a_confirmed_strand_and_replaces_a_contradicted_one(box):
