@@ -16,7 +16,7 @@ _COLUMNS = (
 )
 
 _POINT_SET_COLUMNS = (
-    ("points", "points", "{:d}"),
+    ("points", "points", "{:.0f}"),
     ("precision_2mm_20deg", "P 2mm/20°", "{:.3f}"),
     ("precision_3mm_30deg", "P 3mm/30°", "{:.3f}"),
     ("precision_4mm_40deg", "P 4mm/40°", "{:.3f}"),
@@ -59,7 +59,7 @@ def _table(results: dict, columns: tuple, chosen) -> list[str]:
     (no lines when there are none)."""
 
     def cells(r: dict) -> str:
-        return " | ".join(f.format(int(r[k]) if f == "{:d}" else r[k]) for k, _, f in columns)
+        return " | ".join(f.format(r[k]) for k, _, f in columns)
 
     rows = [f"| {scene} | {m} | {cells(r)} |"
             for scene, per in results["scenes"].items() for m, r in per.items() if chosen(m)]  # fmt: skip
