@@ -357,7 +357,7 @@ def grow_strands(points: np.ndarray, geo, head, *, penetration: bool = True,
     """Stage 5b: each strand of ``points (N, 100, 3)`` (fit frame, metres)
     that the line field contradicts is replaced by one grown from its root
     through the line field, when the line field confirms that one
-    (:func:`recon.geometry.growth.choose`).
+    (:func:`recon.geometry.growth.regrow`).
 
     A grown strand starts along its fitted strand's first three segments and
     is resampled to 100 points; one that enters the head (when ``penetration``)
@@ -368,7 +368,7 @@ def grow_strands(points: np.ndarray, geo, head, *, penetration: bool = True,
 
     from prior.refine import inside_vertices
     from prior.strands import resample_polylines
-    from recon.geometry.growth import OrientationField, choose, grow
+    from recon.geometry.growth import OrientationField, regrow
 
     field = OrientationField(geo.volume, geo.points, geo.tangents)
     lines, tangents = cKDTree(geo.points), geo.tangents.astype(np.float64)
@@ -378,11 +378,8 @@ def grow_strands(points: np.ndarray, geo, head, *, penetration: bool = True,
     chosen = rejected = 0
     for i in range(0, len(points), chunk):
         part = torch.as_tensor(points[i : i + chunk], dtype=torch.float32)
-        grown = grow(field, part[:, 0], part[:, 3] - part[:, 0], max_length=max_length)
-        fitted = [p.astype(np.float64) for p in part.numpy()]
-        better = choose(fitted, grown, lines, tangents)
-        if better.any():
-            new = [g for g, b in zip(grown, better, strict=True) if b]
+        rows, new = regrow(field, part, lines, tangents, max_length=max_length)
+        if len(rows):
             flat, _ = resample_polylines(np.concatenate(new), np.array([len(g) for g in new]),
                                          100)  # fmt: skip
             new = torch.as_tensor(flat, dtype=torch.float32).reshape(-1, 100, 3)
@@ -390,7 +387,7 @@ def grow_strands(points: np.ndarray, geo, head, *, penetration: bool = True,
             if penetration:  # bending a long grown strand out would swing its tip far away
                 keep = ~inside_vertices(new, head).any(1)
             rejected += int((~keep).sum())
-            rows = i + np.flatnonzero(better)[keep.numpy()]
+            rows = i + rows[keep.numpy()]
             out[rows] = new[keep].numpy()
             chosen += len(rows)
         if progress:

@@ -30,6 +30,9 @@ orientation-field hair capture does (strands traced from the scalp through a
   replacements 50 %); the fit's mask terms judge the silhouette already.
 * :func:`choose`: the fitted strand stands unless the line field
   contradicts it; then a grown strand the line field confirms replaces it.
+  :func:`regrow` applies the rule and grows only the contradicted strands
+  (most are not: 80-98 % on the bench scenes), the same result for a
+  fraction of the work.
 
 Everything is in the fit frame (metres).
 """
@@ -41,7 +44,7 @@ import torch
 
 from prior import GroomfitError
 
-__all__ = ["OrientationField", "choose", "evidence", "grow"]
+__all__ = ["OrientationField", "choose", "evidence", "grow", "regrow"]
 
 _PAIRS = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))  # the tensor's 6 entries
 
@@ -209,3 +212,25 @@ def choose(fitted: list[np.ndarray], grown: list[np.ndarray], lines,
     if len(fitted) != len(grown):
         raise ValueError(f"{len(fitted)} fitted strands but {len(grown)} grown")
     return (evidence(grown, lines, tangents) > 0) & (evidence(fitted, lines, tangents) < 0)
+
+
+def regrow(field: OrientationField, strands: torch.Tensor, lines, tangents: np.ndarray,
+           **grow_args) -> tuple[np.ndarray, list[np.ndarray]]:  # fmt: skip
+    """:func:`choose` between ``strands (N, L, 3)`` and strands grown from their
+    roots, growing only where the line field contradicts a strand.
+
+    A grown strand starts along its strand's first three segments;
+    ``grow_args`` go to :func:`grow`. Returns the indices ``(M,)`` of the
+    strands to replace and their M grown polylines: the same as
+    ``choose(strands, grow(field, ...), ...)`` for every strand.
+    """
+    if strands.ndim != 3 or strands.shape[1] < 4 or strands.shape[-1] != 3:
+        raise ValueError(f"strands must be (N, L >= 4, 3), got {tuple(strands.shape)}")
+    fitted = [p.astype(np.float64) for p in strands.numpy()]
+    rows = np.flatnonzero(evidence(fitted, lines, tangents) < 0)
+    if not len(rows):
+        return rows, []
+    part = strands[torch.from_numpy(rows)]
+    grown = grow(field, part[:, 0], part[:, 3] - part[:, 0], **grow_args)
+    confirmed = evidence(grown, lines, tangents) > 0
+    return rows[confirmed], [g for g, c in zip(grown, confirmed, strict=True) if c]

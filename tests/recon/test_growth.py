@@ -11,7 +11,7 @@ from scipy.spatial import cKDTree
 from prior import GroomfitError
 from recon import stages
 from recon.geometry import HairGeometry
-from recon.geometry.growth import OrientationField, choose, evidence, grow
+from recon.geometry.growth import OrientationField, choose, evidence, grow, regrow
 from recon.geometry.volume import Volume
 
 VOXEL = 0.002
@@ -94,6 +94,32 @@ def test_evidence_counts_confirmed_minus_contradicted_millimetres(box):
         evidence([along[:1]], lines, tan)
     with pytest.raises(ValueError, match="fitted"):
         choose([along], [], lines, tan)
+
+
+def test_regrow_equals_choose_over_every_grown_strand(box):
+    """The fast path (grow only the contradicted strands) against the rule
+    applied to a grown strand for every strand."""
+    vol, pts, tan, field = box
+    lines = cKDTree(pts)
+    gen = np.random.default_rng(0)
+    top = vol.bounds()[1][1]
+    t = np.linspace(0, 1, 20)[None, :, None]
+    roots = np.stack(
+        [gen.uniform(0, 0.04, 40), np.full(40, top - 0.001), gen.uniform(0, 0.04, 40)], 1
+    )
+    roots[::2, 0] = 0.0005  # half of them on the surface, where the line field sees them
+    ends = roots + gen.normal(0, 0.05, (40, 3)) - np.array([0.0, 0.08, 0.0])
+    strands = torch.as_tensor(roots[:, None] + t * (ends - roots)[:, None], dtype=torch.float32)
+    rows, new = regrow(field, strands, lines, tan, max_length=0.3)
+    fitted = [s.astype(np.float64) for s in strands.numpy()]
+    every = grow(field, strands[:, 0], strands[:, 3] - strands[:, 0], max_length=0.3)
+    expect = np.flatnonzero(choose(fitted, every, lines, tan))
+    assert 0 < len(expect) < 40  # the case is not trivial either way
+    np.testing.assert_array_equal(rows, expect)
+    for r, g in zip(rows, new, strict=True):
+        np.testing.assert_array_equal(g, every[r])
+    with pytest.raises(ValueError, match=r"\(N, L >= 4, 3\)"):
+        regrow(field, strands[:, :3], lines, tan)
 
 
 def test_stage_5b_keeps_a_confirmed_strand_and_replaces_a_contradicted_one(box):
