@@ -24,7 +24,7 @@ def add_parser(sub) -> None:
     )
     p.add_argument("--methods", nargs="+",
                    help="methods to run (default: mean retrieval points hairstyle full; "
-                   "also full-dense, geometry (the line field alone, scored as a point set in a "
+                   "also full-no-dense (without stage 5), geometry (the line field alone, scored as a point set in a "
                    "table of its own) and prior:NAME)")  # fmt: skip
     p.add_argument(
         "--priors", nargs="+", metavar="NAME",

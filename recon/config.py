@@ -224,7 +224,7 @@ class DenseFitConfig:
 
     See :mod:`recon.dense_fit`."""
 
-    dense_steps: int = field(default=0, metadata=_help(
+    dense_steps: int = field(default=60, metadata=_help(
         "stage 5, the dense fit: steps of a smooth displacement of the dense groom fitted "
         "to the photos (0: off)", metavar="N"))  # fmt: skip
     dense_strands: int = field(default=3000, metadata=_help(
@@ -260,7 +260,6 @@ PRESETS: dict[str, dict] = {
         "strand_steps": 250,
         "point_stride": 2,
         "coverage_pixels": 2000,
-        "dense_steps": 60,
     },
 }
 """Leaf values of each preset over the dataclass defaults (``fast`` is the defaults)."""

@@ -5,7 +5,7 @@ A method is ``(capture_dir, work) -> Curves``: it reads the capture through
 write what it likes under ``work``, and returns the groom in the capture's
 frame. :data:`METHODS` holds the baselines (``mean``, ``retrieval``), the
 prior-free fit (``points``), the reconstruction's stages (``hairstyle``), the
-full pipeline (``full``, ``full-dense``) and the multi-view line field alone
+full pipeline (``full``; ``full-no-dense`` without stage 5) and the multi-view line field alone
 (``geometry``, a point set: :data:`POINT_SET_METHODS`, each oriented point
 returned as a 1 mm segment along its tangent). Every other prior of
 :mod:`prior.registry` is a method too, ``prior:NAME`` (the full pipeline with
@@ -38,7 +38,7 @@ __all__ = [
     "method_points",
     "method_hairstyle",
     "method_full",
-    "method_full_dense",
+    "method_full_no_dense",
     "method_geometry",
     "prior_method",
     "method_names",
@@ -172,12 +172,10 @@ def method_full(capture_dir: Path, work: Path) -> Curves:
     return _method_fit("full", capture_dir, work)
 
 
-def method_full_dense(capture_dir: Path, work: Path) -> Curves:
-    """The full reconstruction with stage 5, the dense fit, as many steps as the
-    quality preset gives it (60: ``groomfit reconstruct --dense-steps 60``)."""
-    from recon.config import PRESETS
-
-    return _method_fit("full", capture_dir, work, dense_steps=PRESETS["quality"]["dense_steps"])
+def method_full_no_dense(capture_dir: Path, work: Path) -> Curves:
+    """The full reconstruction without stage 5, the dense fit
+    (``groomfit reconstruct --dense-steps 0``; the fast preset before 2026-12-21)."""
+    return _method_fit("full", capture_dir, work, dense_steps=0)
 
 
 SEGMENT_M = 0.001
@@ -232,14 +230,14 @@ METHODS: dict[str, Callable[[Path, Path], Curves]] = {
     "points": method_points,
     "hairstyle": method_hairstyle,
     "full": method_full,
-    "full-dense": method_full_dense,
+    "full-no-dense": method_full_no_dense,
     "geometry": method_geometry,
 }
 POINT_SET_METHODS = ("geometry",)
 """Methods whose result is an oriented point set, not a groom: scored by
 :func:`recon.bench.run.score_point_set`, tabled apart."""
 # what a plain `groomfit bench` runs: the baselines and the default pipeline
-# (full-dense, the quality preset's stage 5, adds about 45 s per scene)
+# (full-no-dense, without stage 5, is about 45 s faster per scene)
 DEFAULT_METHODS = ("mean", "retrieval", "points", "hairstyle", "full")
 
 

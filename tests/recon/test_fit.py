@@ -23,7 +23,7 @@ def _tiny_config(**kw):
     base = dict(
         candidates=3, bank=False, hairstyle_steps=6, strand_steps=6,
         checkpoint_every=2, coverage_pixels=200, point_stride=9, interpolate=0, max_image_size=96, report=False,
-        grow=False,
+        grow=False, dense_steps=0,
         refine=RefineConfig(noise=0.0, wisps=0, duplicates=1, penetration=False),
     )  # fmt: skip
     base.update(kw)
