@@ -34,12 +34,14 @@ from apps import (
     cmd_sample,
     cmd_synth,
     cmd_train,
+    cmd_view,
 )
 from prior import GroomfitError
 
 COMMANDS = (
     cmd_demo,
     cmd_reconstruct,
+    cmd_view,
     cmd_priors,
     cmd_head,
     cmd_convert,

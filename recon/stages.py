@@ -466,5 +466,26 @@ def report(out: Path, views, orients, dense: np.ndarray, align, head, cfg: FitCo
     write_report(
         out, views=views, strands=sub_capture, orientations=orients,
         metrics=dict(metrics, views=rows), history=history, head_mesh=mesh, line_field=lines,
+        scene=_scene_page(sub_capture, views, align, geo),
     )  # fmt: skip
     return rows
+
+
+def _scene_page(strands: np.ndarray, views, align, geo) -> str:
+    """The report's 3D view (:func:`recon.viewer.scene_html`) of ``strands
+    (N, L, 3)`` (capture frame) with the head, the cameras and, after stage 1b,
+    the line field and the hair volume's surface (toggled off)."""
+    from recon.geometry.files import export_matrix, to_frame
+    from recon.viewer import CameraView, ViewScene, scene_html
+    from recon.viewer.scene import placed_head, volume_surface
+
+    head, up = placed_head(align)
+    scene = ViewScene("run", "reconstruction", groom=np.asarray(strands, np.float32), head=head,
+                      up=up, alignment=align,
+                      views=[CameraView(v.camera, v.image, v.mask) for v in views])  # fmt: skip
+    if geo is not None:
+        to_capture = export_matrix(align, "capture")
+        pts, tan = to_frame(geo.points, geo.tangents, to_capture)
+        scene.lines = (np.asarray(pts, np.float32), np.asarray(tan, np.float32))
+        scene.volume, scene.voxel = volume_surface(geo.volume, to_capture)
+    return scene_html(scene)

@@ -1,5 +1,11 @@
 """The report page: ``report.html`` and its JPEGs, written atomically.
 
+It leads with what a capture artist looks at first: the result in words
+(:mod:`recon.report.summary`), then the views, the worst flagged; then the
+3D view (``report/scene.html``, one offline page of the groom, head and
+cameras, :func:`recon.viewer.scene_html`), the plots, and the raw numbers
+folded away (they are all in ``metrics.json``).
+
 Per view the photo with the projected strands, the orientation-error map and
 the mask comparison (:mod:`recon.report.figures`, numbers from
 :func:`recon.metrics.compare_view` at the report's size), and when the
@@ -48,6 +54,7 @@ from recon.report.figures import (
     mask_image,
 )
 from recon.report.line_field import HULL_RGB, LINES_RGB, LineField, line_field_image
+from recon.report.summary import summary_html, worst_views
 from recon.report.tables import fmt_cell, metrics_html, views_table
 from recon.report.turntable import turntable
 from recon.strand_view import (
@@ -88,6 +95,10 @@ th { background: #eee; } td:first-child, th:first-child { text-align: left; }
 .bar { display: inline-block; width: 180px; height: 12px; vertical-align: middle;
        margin: 0 6px; }
 .note { color: #666; font-size: 13px; }
+.summary { font-size: 15px; max-width: 60em; }
+.worst .caption { color: #b00; }
+iframe.scene { width: 100%; max-width: 960px; height: 600px; border: 1px solid #ccc; }
+details { margin: 8px 0; } summary { cursor: pointer; }
 """
 
 
@@ -124,7 +135,7 @@ def _gradient_css() -> str:
 
 
 def _html_page(title, summary, metrics_block, views_block, svg, frames, view_blocks,
-               lines: bool = False) -> str:  # fmt: skip
+               lines: bool = False, words: str = "", scene: bool = False) -> str:  # fmt: skip
     swatch = '<span class="swatch" style="background: rgb({},{},{})"></span>'
     legend = (
         '<div class="legend">orientation error: 0°<span class="bar" style="background: '
@@ -150,23 +161,37 @@ def _html_page(title, summary, metrics_block, views_block, svg, frames, view_blo
 </head>
 <body>
 <h1>{html.escape(title)}</h1>
+{words}
 <p class="note">{summary}</p>
-<h2>Metrics</h2>
-{metrics_block or '<p class="note">no summary metrics</p>'}
-<h2>Per view</h2>
-{views_block or '<p class="note">no per-view metrics</p>'}
+<h2>Views</h2>
+<p class="note">Each view: the photo with the projected strands; the strands' orientation
+against the measured orientation map; the strands' footprint against the hair mask.{explain}
+Views that agree much worse than the others are marked &#9888; and come first.</p>
+{legend}
+{view_blocks or '<p class="note">no views</p>'}
+<h2>3D view</h2>
+{_SCENE if scene else '<p class="note">no 3D view</p>'}
 <h2>Loss curves</h2>
 {curves}
 <h2>Turntable</h2>
 <div class="turntable">{frames or '<p class="note">no turntable</p>'}</div>
-<h2>Views</h2>
-<p class="note">Each view: the photo with the projected strands; the strands' orientation
-against the measured orientation map; the strands' footprint against the hair mask.{explain}</p>
-{legend}
-{view_blocks or '<p class="note">no views</p>'}
+<h2>Per view</h2>
+{views_block or '<p class="note">no per-view metrics</p>'}
+<h2>All numbers</h2>
+<details><summary>every entry of metrics.json as a table</summary>
+{metrics_block or '<p class="note">no summary metrics</p>'}
+</details>
 </body>
 </html>
 """
+
+
+_SCENE = (
+    '<p class="note">The groom (a subset), the head and the cameras; drag to turn, scroll to '
+    'zoom. <a href="report/scene.html">Open it alone</a>; <code>groomfit view</code> on the '
+    "run folder shows every layer.</p>"
+    '<iframe class="scene" src="report/scene.html" title="3D view"></iframe>'
+)
 
 
 def _replace_dir(new: Path, target: Path, trash: Path) -> None:
@@ -177,12 +202,13 @@ def _replace_dir(new: Path, target: Path, trash: Path) -> None:
 
 
 def _view_block(i: int, view: View, maps, pts, head_mesh, max_size, images: Path, row,
-                line_field: LineField | None = None) -> str:  # fmt: skip
+                line_field: LineField | None = None, worst: str | None = None) -> str:  # fmt: skip
     """Write view ``i``'s JPEGs into ``images``; returns its HTML block.
 
     ``maps`` is the view's ``(theta, conf)``, ``pts`` the map strands, ``row``
     its :func:`recon.metrics.view_metrics` row or None (then the caption gives
-    the numbers at the report's size); with ``line_field``, a fourth picture.
+    the numbers at the report's size); with ``line_field``, a fourth picture;
+    ``worst`` says why the view is flagged.
     """
     cam = view.camera
     h, w = _report_size(cam.height, cam.width, max_size)
@@ -230,9 +256,12 @@ def _view_block(i: int, view: View, maps, pts, head_mesh, max_size, images: Path
         )
     if shown is not None:
         caption += f", {shown} line points"
+    flag, cls = "", "view"
+    if worst is not None:
+        flag, cls = f" &#9888; worst: {html.escape(worst)}", "view worst"
     return (
-        f'<div class="view"><div class="caption"><b>{html.escape(view.stem)}</b> '
-        f"&mdash; {caption}</div>{''.join(tags)}</div>"
+        f'<div class="{cls}"><div class="caption"><b>{html.escape(view.stem)}</b> '
+        f"&mdash; {caption}{flag}</div>{''.join(tags)}</div>"
     )
 
 
@@ -279,6 +308,7 @@ def write_report(
     history: dict[str, list[float]],
     head_mesh=None,
     line_field: LineField | None = None,
+    scene: str | None = None,
     title: str = "groomfit reconstruction",
     turntable_frames: int = 8,
     max_size: int = 384,
@@ -308,6 +338,8 @@ def write_report(
         head_mesh: optional head mesh in the capture frame.
         line_field: optional :class:`recon.report.line_field.LineField` of the
             geometry stage (capture frame): drawn as a fourth picture per view.
+        scene: optional HTML of the 3D view (:func:`recon.viewer.scene_html`),
+            written as ``report/scene.html`` and shown in the page.
         title: page title.
         turntable_frames: number of turntable frames (0: none).
         max_size: longest side of the report's images, pixels.
@@ -332,11 +364,15 @@ def write_report(
         images.mkdir()
         pts = pts[np.isfinite(pts).all(axis=(1, 2))]
         map_pts = pts[strand_subset(len(pts), REPORT_MAP_STRANDS, 1)]
+        worst = dict(worst_views(view_rows))
+        order = sorted(range(len(views)), key=lambda i: views[i].stem not in worst)  # stable
         blocks = [
-            _view_block(i, view, maps[i], map_pts, head_mesh, max_size, images,
-                        by_stem.get(view.stem), line_field)
-            for i, view in enumerate(views)
+            _view_block(i, views[i], maps[i], map_pts, head_mesh, max_size, images,
+                        by_stem.get(views[i].stem), line_field, worst.get(views[i].stem))
+            for i in order
         ]  # fmt: skip
+        if scene is not None:
+            (images / "scene.html").write_text(scene, encoding="utf-8")
         frames = _turntable_html(pts, views, int(turntable_frames), int(max_size), head_mesh,
                                  images)  # fmt: skip
         summary = (
@@ -354,6 +390,8 @@ def write_report(
             frames,
             "\n".join(blocks),
             lines=line_field is not None,
+            words=summary_html(metrics, view_rows),
+            scene=scene is not None,
         )
         (work / "report.html").write_text(page, encoding="utf-8")
         _replace_dir(images, out / "report", work / "old-report")

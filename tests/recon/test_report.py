@@ -213,3 +213,46 @@ def test_report_draws_the_line_field_when_given(scene, tmp_path):
     refs = _image_refs(page)
     assert len(refs) == 8 and sum("line_field" in r for r in refs) == 2
     assert "line field" in page and "line points" in page and "hair volume outline" in page
+
+
+def test_summary_in_words_and_the_worst_views_flagged():
+    from recon.report.summary import summary_html, worst_views
+
+    rows = [{"view": f"v{i}", "mask_iou": 0.8, "orientation_error_deg": 10.0} for i in range(6)]
+    assert worst_views(rows) == []
+    rows[2]["mask_iou"] = 0.5  # 0.3 below the median
+    rows[4]["orientation_error_deg"] = 30.0  # 20 deg above
+    rows[5]["mask_iou"] = 0.62
+    flagged = worst_views(rows)
+    assert [v for v, _ in flagged] == ["v4", "v2", "v5"]  # worst first: 4x, 3x, 1.8x
+    assert "orientation error 30.0°" in flagged[0][1] and "mask IoU 0.50" in flagged[1][1]
+    assert worst_views(rows, most=1) == flagged[:1] and worst_views(rows[:2]) == []
+    text = summary_html({"strands": 150000, "guides": 280, "seconds": 251.4,
+                         "scores": {"f1_3mm_30deg": 0.5843, "chamfer_mm": 2.2},
+                         "warnings": ["2 views"]}, rows)  # fmt: skip
+    for part in (
+        "150,000 strands from 280 guides in 251 s",
+        "median orientation error 10.0°",
+        "over 6 views",
+        "mean mask IoU 0.72",
+        "F1 0.584",
+        "Warnings: 2 views",
+    ):
+        assert part in text, part
+    assert "No summary numbers" in summary_html({}, [])
+
+
+def test_report_leads_with_the_views_and_embeds_the_3d_page(scene, tmp_path):
+    strands, head, views, orients = scene
+    rows = view_metrics(strands, views, orients, head_mesh=head)
+    rows[1]["mask_iou"] = -1.0  # view 1 stands out: flagged and shown first
+    page = write_report(tmp_path, views=views, strands=strands, orientations=orients,
+                        metrics={"views": rows, "strands": len(strands)}, history={},
+                        turntable_frames=0, max_size=48,
+                        scene="<!DOCTYPE html><title>3d</title>").read_text()  # fmt: skip
+    assert page.index("<h2>Views</h2>") < page.index("<h2>3D view</h2>") < page.index(
+        "<h2>Loss curves</h2>") < page.index("<h2>All numbers</h2>")  # fmt: skip
+    assert page.index(f"<b>{views[1].stem}</b>") < page.index(f"<b>{views[0].stem}</b>")
+    assert "&#9888; worst" in page and f"{len(strands)} strands" in page.split("<h2>")[0]
+    assert (tmp_path / "report" / "scene.html").read_text().endswith("<title>3d</title>")
+    assert "<details>" in page and "<script" not in page

@@ -1,0 +1,82 @@
+"""``groomfit view`` end to end: its errors, the offline page, the live server,
+and both in a real browser (headless Chromium; skipped without it)."""
+
+from __future__ import annotations
+
+import socket
+import urllib.request
+
+import pytest
+
+from tests.apps.conftest import FAST, cli
+from tests.browser import hair_pixels, open_page, viewing, why_not
+
+# a tiny run with its report and stage 5b (the line field and volume layers)
+RUN_FLAGS = [f for f in FAST if f not in ("--no-report", "--no-grow")]
+
+
+@pytest.fixture(scope="module")
+def run(capture, tmp_path_factory):
+    out = tmp_path_factory.mktemp("view") / "run"
+    assert cli("reconstruct", capture, "-o", out, *RUN_FLAGS) == 0
+    return out
+
+
+def _browser():
+    if reason := why_not():
+        pytest.skip(f"browser test: {reason}")
+
+
+def test_bad_path_port_in_use_and_unreadable_groom_each_give_one_line(run, tmp_path, capsys):
+    assert cli("view", tmp_path / "nothing") == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no such file or folder" in err[0]
+    (tmp_path / "broken.abc").write_bytes(b"\x00not alembic")
+    assert cli("view", tmp_path / "broken.abc") == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "broken.abc" in err[0]
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        assert cli("view", run, "--port", port) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"port {port}" in err[0] and "in use" in err[0]
+    assert cli("view", run, "--max-strands", 0) == 2
+    assert "--max-strands" in capsys.readouterr().err
+
+
+def test_html_is_written_for_a_run_with_every_layer(run, tmp_path, capsys):
+    from recon.viewer import load_view_scene
+
+    scene = load_view_scene(run)
+    assert scene.kind == "run" and scene.groom is not None and scene.guides is not None
+    assert len(scene.views) == 6 and scene.head is not None and scene.truth is not None
+    assert scene.lines is not None and scene.volume is not None  # stage 5b ran stage 1b
+    page = tmp_path / "scene.html"
+    assert cli("view", run, "--html", page, "--color", "error", "--max-strands", 300) == 0
+    assert page.stat().st_size > 10_000 and "wrote" in capsys.readouterr().out
+    # the report carries the same offline page
+    assert (run / "report" / "scene.html").is_file()
+    assert 'src="report/scene.html"' in (run / "report.html").read_text()
+
+
+def test_live_server_serves_the_viewer(run):
+    with viewing(run, max_strands=300) as url:
+        with urllib.request.urlopen(url, timeout=30) as r:
+            assert r.status == 200 and b"<html" in r.read(2000).lower()
+
+
+def test_the_viewer_draws_strands_in_a_real_browser(run, tmp_path):
+    _browser()
+    with viewing(run, max_strands=2000) as url:
+        page = open_page(url)
+    assert page.errors == []
+    assert hair_pixels(page.image) > 0.02, "no strands drawn where the head is"
+
+
+def test_the_report_3d_view_loads_without_a_server(run):
+    _browser()
+    page = open_page((run / "report.html").as_uri(), frame="iframe.scene")
+    assert page.errors == []
+    assert hair_pixels(page.image) > 0.02, "no strands in the report's 3D view"
