@@ -22,15 +22,15 @@ DENSE = ["--dense-steps", 2]
 @pytest.fixture(scope="module")
 def fitted(capture, tmp_path_factory):
     """``(folder, JSON summary)`` of one finished ``reconstruct --json`` of the
-    capture with FAST and DENSE flags, shared by the tests of its outputs (a
-    fit is most of each test's time); read only: a test that changes a run
-    copies it first."""
+    capture with FAST and DENSE flags (DENSE last: it turns stage 5 back on),
+    shared by the tests of its outputs (a fit is most of each test's time);
+    read only: a test that changes a run copies it first."""
     from tests.conftest import _listing
 
     out = tmp_path_factory.mktemp("fitted") / "run"
     stdout = io.StringIO()
     with contextlib.redirect_stdout(stdout):
-        assert cli("reconstruct", capture, "-o", out, "--json", *DENSE, *FAST) == 0
+        assert cli("reconstruct", capture, "-o", out, "--json", *FAST, *DENSE) == 0
     before = _listing(out)
     yield out, json.loads(stdout.getvalue())
     assert _listing(out) == before, "a test wrote into the shared run"
@@ -45,9 +45,9 @@ def test_cli_reconstruct_end_to_end_and_bad_input(capture, fitted, tmp_path, cap
     out = tmp_path / "cli"
     shutil.copytree(run, out)
     # a second run into the same folder needs --resume or --overwrite
-    assert cli("reconstruct", capture, "-o", out, "--json", *DENSE, *FAST) == 2
+    assert cli("reconstruct", capture, "-o", out, "--json", *FAST, *DENSE) == 2
     assert "--resume" in capsys.readouterr().err
-    assert cli("reconstruct", capture, "-o", out, "--json", "--resume", *DENSE, *FAST) == 0
+    assert cli("reconstruct", capture, "-o", out, "--json", "--resume", *FAST, *DENSE) == 0
     capsys.readouterr()
     assert cli("reconstruct", tmp_path / "nope", "-o", out) == 2
     assert cli("reconstruct", capture, "-o", out, "--resume", "--overwrite") == 2
@@ -69,8 +69,8 @@ def test_cli_reconstruct_end_to_end_and_bad_input(capture, fitted, tmp_path, cap
         else:
             save_file({"param": torch.zeros(3, 2), "step": torch.tensor([2]),
                        "lr": torch.tensor([0.1])}, str(ckpt))  # fmt: skip
-        assert cli("reconstruct", capture, "-o", out, "--resume", "--quiet", *DENSE,
-                   *FAST) == 2, damage  # fmt: skip
+        assert cli("reconstruct", capture, "-o", out, "--resume", "--quiet", *FAST,
+                   *DENSE) == 2, damage  # fmt: skip
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "strands.safetensors: damaged checkpoint" in err[0], damage
         assert "--overwrite" in err[0]
@@ -99,7 +99,7 @@ def test_cli_dense_steps(capture, fitted, tmp_path, capsys):
     assert s["stage_seconds"] == {k: v["seconds"] for k, v in m["stages"].items()}
     assert sum(s["stage_seconds"].values()) <= s["seconds"] + 1e-3  # seconds: 3 decimals
     assert m["dense_fit"]["steps"] == 2 and len(m["history"]["dense_fit"]) == 2
-    assert cli("reconstruct", capture, "-o", tmp_path / "bad", "--dense-steps", -1, *FAST) == 2
+    assert cli("reconstruct", capture, "-o", tmp_path / "bad", *FAST, "--dense-steps", -1) == 2
     assert "dense-steps" in capsys.readouterr().err
 
 
