@@ -21,6 +21,7 @@ are then mapped to the capture frame with the run's alignment.
 from __future__ import annotations
 
 import json
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -183,13 +184,18 @@ def _run_scene(path: Path, max_image_size: int) -> ViewScene:
     def to_capture(strands: np.ndarray) -> np.ndarray:
         return align.to_capture(strands).astype(np.float32) if head_frame else strands
 
-    scene = ViewScene("run", f"{path.name}: a reconstruction", groom=to_capture(_strands(path / "groom.data")),
-                      alignment=align, run_dir=path)  # fmt: skip
+    groom = to_capture(_strands(path / "groom.data"))
+    scene = ViewScene("run", f"{path.name}: a reconstruction", groom=groom, alignment=align,
+                      run_dir=path)  # fmt: skip
     scene.head, scene.up = placed_head(align)
     if (path / "guides.usd").is_file():
         scene.guides = to_capture(_strands(path / "guides.usd"))
-    capture_dir = Path(metrics.get("capture", ""))
-    if capture_dir.is_dir():
+    where = metrics.get("capture")
+    capture_dir = Path(where) if isinstance(where, str) and where else None
+    if capture_dir is None or not capture_dir.is_dir():
+        warnings.warn(f"{path}: its capture folder {where!r} is not there; no cameras or photos "
+                      "are shown", stacklevel=2)  # fmt: skip
+    else:
         capture = load_capture(capture_dir, max_size=max_image_size)
         scene.views = _views(capture)
         scene.truth = _truth(capture_dir)

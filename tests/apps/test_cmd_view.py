@@ -61,6 +61,23 @@ def test_html_is_written_for_a_run_with_every_layer(run, tmp_path, capsys):
     assert 'src="report/scene.html"' in (run / "report.html").read_text()
 
 
+def test_a_run_whose_capture_moved_is_shown_without_cameras(run, tmp_path):
+    import json
+    import shutil
+
+    from recon.viewer import load_view_scene
+
+    moved = tmp_path / "run"
+    moved.mkdir()
+    for name in ("groom.data", "guides.usd", "head_transform.json"):
+        shutil.copy(run / name, moved / name)
+    metrics = json.loads((run / "metrics.json").read_text())
+    (moved / "metrics.json").write_text(json.dumps(dict(metrics, capture=str(tmp_path / "gone"))))
+    with pytest.warns(UserWarning, match="capture folder .* is not there"):
+        scene = load_view_scene(moved)
+    assert scene.views == [] and scene.groom is not None and scene.head is not None
+
+
 def test_live_server_serves_the_viewer(run):
     with viewing(run, max_strands=300) as url:
         with urllib.request.urlopen(url, timeout=30) as r:
