@@ -153,7 +153,7 @@ class Viewer:
 
     def _strand_node(self, name: str, strands: np.ndarray, colors: np.ndarray, visible: bool):
         """Strands ``(N, L, 3)`` with point ``colors (N, L, 3)`` as one node, in the draw mode."""
-        if self.draw == "points":
+        if self.draw == "points":  # 0.6 mm points in a head-sized scene (radius ~15 cm)
             return self.server.scene.add_point_cloud(
                 f"/{name}", strands.reshape(-1, 3), colors.reshape(-1, 3),
                 point_size=0.0006 * self.radius / 0.15, visible=visible)  # fmt: skip
@@ -161,7 +161,8 @@ class Viewer:
         return self.server.scene.add_line_segments(f"/{name}", seg, col, thickness=1.5,
                                                    thickness_units="screen", visible=visible)  # fmt: skip
 
-    def _lines_node(self, name: str, strands: np.ndarray, color, visible: bool, cap: int):
+    def _plain_node(self, name: str, strands: np.ndarray, color, visible: bool, cap: int):
+        """At most ``cap`` of ``strands (N, L, 3)`` in one ``color`` (guides, truth)."""
         sub, _ = display_strands(strands, cap, POINTS_PER_STRAND)
         return self._strand_node(name, sub, np.broadcast_to(np.array(color, np.uint8), sub.shape),
                                  visible)  # fmt: skip
@@ -173,10 +174,10 @@ class Viewer:
             self.nodes["head"] = sc.add_mesh_simple("/head", s.head[0], s.head[1], color=HEAD_COLOR,
                                                     cast_shadow=False, receive_shadow=False)  # fmt: skip
         if s.guides is not None:
-            self.nodes["guides"] = self._lines_node("guides", s.guides, GUIDE_COLOR,
+            self.nodes["guides"] = self._plain_node("guides", s.guides, GUIDE_COLOR,
                                                     s.groom is None, self.max_strands)  # fmt: skip
         if s.truth is not None:
-            self.nodes["truth"] = self._lines_node("truth", s.truth, TRUTH_COLOR,
+            self.nodes["truth"] = self._plain_node("truth", s.truth, TRUTH_COLOR,
                                                    s.groom is None, self.max_strands)  # fmt: skip
         if s.lines is not None:
             pts, tan = s.lines
