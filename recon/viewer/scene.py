@@ -62,6 +62,10 @@ class ViewScene:
         views: the cameras with their photos and masks.
         lines: ``(points (P, 3), tangents (P, 3))`` of the line field, or None.
         volume: ``(Q, 3)`` centres of the hair volume's surface voxels, or None.
+        stages: name -> ``(T, L, 3)`` guides of the fit's earlier stages (a run
+            of the groomgen prior: ``mean hairstyle``, the prior's mean code,
+            and ``hairstyle stage``, the fitted code ``h`` decoded; the strand
+            stage's are ``guides``).
         voxel: their edge (same units).
         up: ``(3,)`` unit up direction of the head (or +y).
         alignment: the run's or capture's
@@ -78,6 +82,7 @@ class ViewScene:
     views: list[CameraView] = field(default_factory=list)
     lines: tuple[np.ndarray, np.ndarray] | None = None
     volume: np.ndarray | None = None
+    stages: dict[str, np.ndarray] = field(default_factory=dict)
     voxel: float = 0.002
     up: np.ndarray = field(default_factory=lambda: np.array([0.0, 1.0, 0.0]))
     alignment: object = None
@@ -201,7 +206,30 @@ def _run_scene(path: Path, max_image_size: int) -> ViewScene:
         scene.truth = _truth(capture_dir)
         scene.title = f"{path.name}: a reconstruction of {capture_dir.name} ({len(capture)} views)"
     _geometry(scene, path / "geometry", align, head_frame)
+    if (path / "codes.safetensors").is_file():
+        scene.stages = _stage_guides(path / "codes.safetensors", align)
     return scene
+
+
+def _stage_guides(path: Path, align) -> dict[str, np.ndarray]:
+    """The guides of stage 2's start and result, decoded from a run's codes
+    (capture frame); none for a prior other than groomgen."""
+    import torch
+
+    from prior.model import GroomPrior, read_codes
+
+    codes, meta = read_codes(path)
+    if meta["prior"] != "groomgen" or "h" not in codes:
+        return {}
+    prior = GroomPrior.load()
+    out = {}
+    with torch.no_grad():
+        for name, h in (("mean hairstyle", prior.hairstyle_vae.code_mean[None]),
+                        ("hairstyle stage", codes["h"].float())):  # fmt: skip
+            g = prior.decode(h)
+            guides = g.strands[0][g.present[0]].numpy()
+            out[name] = align.to_capture(guides).astype(np.float32)
+    return out
 
 
 def _geometry(scene: ViewScene, folder: Path, align, head_frame: bool) -> None:

@@ -48,6 +48,7 @@ GROOM_COLOR = (205, 150, 60)  # the hair colour the browser tests look for
 GUIDE_COLOR = (40, 120, 230)
 TRUTH_COLOR = (60, 190, 90)
 HEAD_COLOR = (200, 200, 205)
+STAGE_COLORS = ((150, 90, 200), (230, 120, 40))
 
 
 def check_port(host: str, port: int) -> None:
@@ -176,6 +177,10 @@ class Viewer:
         if s.guides is not None:
             self.nodes["guides"] = self._plain_node("guides", s.guides, GUIDE_COLOR,
                                                     s.groom is None, self.max_strands)  # fmt: skip
+        for k, (name, guides) in enumerate(s.stages.items()):  # the fit's earlier stages
+            hue = STAGE_COLORS[k % len(STAGE_COLORS)]
+            self.nodes[name] = self._plain_node(name.replace(" ", "_"), guides, hue, False,
+                                                self.max_strands)  # fmt: skip
         if s.truth is not None:
             self.nodes["truth"] = self._plain_node("truth", s.truth, TRUTH_COLOR,
                                                    s.groom is None, self.max_strands)  # fmt: skip

@@ -53,6 +53,11 @@ def test_html_is_written_for_a_run_with_every_layer(run, tmp_path, capsys):
     assert scene.kind == "run" and scene.groom is not None and scene.guides is not None
     assert len(scene.views) == 6 and scene.head is not None and scene.truth is not None
     assert scene.lines is not None and scene.volume is not None  # stage 5b ran stage 1b
+    # the fit's earlier stages, decoded from codes.safetensors
+    assert set(scene.stages) == {"mean hairstyle", "hairstyle stage"}
+    for guides in scene.stages.values():
+        assert guides.ndim == 3 and guides.shape[-1] == 3 and len(guides) > 10
+    assert abs(scene.stages["hairstyle stage"].mean((0, 1)) - scene.guides.mean((0, 1))).max() < 0.1
     page = tmp_path / "scene.html"
     assert cli("view", run, "--html", page, "--color", "error", "--max-strands", 300) == 0
     assert page.stat().st_size > 10_000 and "wrote" in capsys.readouterr().out
