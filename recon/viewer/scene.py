@@ -70,7 +70,6 @@ class ViewScene:
         up: ``(3,)`` unit up direction of the head (or +y).
         alignment: the run's or capture's
             :class:`recon.align.HeadAlignment`, or None.
-        run_dir: the run folder (a run only).
     """
 
     kind: str
@@ -86,7 +85,6 @@ class ViewScene:
     voxel: float = 0.002
     up: np.ndarray = field(default_factory=lambda: np.array([0.0, 1.0, 0.0]))
     alignment: object = None
-    run_dir: Path | None = None
 
     def head_distance(self, points: np.ndarray) -> np.ndarray | None:
         """``(P,)`` signed distance (template metres) of ``points (P, 3)`` from
@@ -190,8 +188,7 @@ def _run_scene(path: Path, max_image_size: int) -> ViewScene:
         return align.to_capture(strands).astype(np.float32) if head_frame else strands
 
     groom = to_capture(_strands(path / "groom.data"))
-    scene = ViewScene("run", f"{path.name}: a reconstruction", groom=groom, alignment=align,
-                      run_dir=path)  # fmt: skip
+    scene = ViewScene("run", f"{path.name}: a reconstruction", groom=groom, alignment=align)
     scene.head, scene.up = placed_head(align)
     if (path / "guides.usd").is_file():
         scene.guides = to_capture(_strands(path / "guides.usd"))
