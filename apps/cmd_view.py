@@ -19,7 +19,9 @@ def add_parser(sub) -> None:
         "of groomfit reconstruct (the groom, guides, head, cameras with their photos, the line "
         "field and hair volume, the ground truth when the capture has gt/), a capture folder "
         "(cameras, photos, masks) or any groom file groomfit reads. Click a camera to look "
-        "through it. The groom is subsampled for display; no file is changed.",
+        "through it. For a run, the Refine panel densifies the fitted guides again with other "
+        "wisps, stickiness and noise and exports the result under a new name. The groom is "
+        "subsampled for display; no file of the run is changed.",
     )
     p.add_argument(
         "path", type=Path, metavar="PATH", help="run folder, capture folder or groom file"

@@ -17,7 +17,6 @@ import argparse
 import contextlib
 import shutil
 import socket
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -68,10 +67,17 @@ def _drawn(page, selector: str, timeout_s: float) -> None:
 
 
 def open_page(url: str, *, canvas: str = "canvas", frame: str | None = None,
-              timeout_s: float = 60.0) -> Page:  # fmt: skip
+              timeout_s: float = 60.0, until=None, then=None) -> Page:  # fmt: skip
     """Load ``url`` in headless Chromium, wait for the 3D canvas (inside the
-    iframe ``frame`` when given) to draw, and take a screenshot."""
-    import cv2
+    iframe ``frame`` when given) to draw, and take a screenshot.
+
+    Args:
+        until: ``until(image) -> bool``: screenshot again until it holds (the
+            scene arrives after the canvas; e.g. ``hair_pixels(im) > 0.02``)
+            or ``timeout_s`` has passed; :attr:`Page.seconds` is when it held.
+        then: ``then(page)`` (a playwright page or frame: click, wait) called
+            after that; the returned screenshot is taken after it.
+    """
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p:
@@ -88,14 +94,30 @@ def open_page(url: str, *, canvas: str = "canvas", frame: str | None = None,
                 element = page.wait_for_selector(frame, timeout=timeout_s * 1000)
                 element.scroll_into_view_if_needed()
                 target = element.content_frame()
-            _drawn(target, canvas, timeout_s)
+            shown = page.locator(frame) if frame is not None else page
+
+            def shot() -> np.ndarray:
+                _drawn(target, canvas, timeout_s)
+                return _decode(shown.screenshot(timeout=timeout_s * 1000))
+
+            image = shot()
+            while until is not None and not until(image) and time.perf_counter() - t0 < timeout_s:
+                image = shot()
             seconds = time.perf_counter() - t0
-            element = page.locator(frame) if frame is not None else page
-            png = element.screenshot(timeout=timeout_s * 1000)
+            if then is not None:
+                then(target)
+                image = shot()
         finally:
             browser.close()
+    return Page(image, errors, seconds)
+
+
+def _decode(png: bytes) -> np.ndarray:
+    """``(H, W, 3)`` uint8 RGB of a PNG."""
+    import cv2
+
     rgb = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)[..., ::-1]
-    return Page(np.ascontiguousarray(rgb), errors, seconds)
+    return np.ascontiguousarray(rgb)
 
 
 def hair_pixels(image: np.ndarray) -> float:
@@ -105,6 +127,11 @@ def hair_pixels(image: np.ndarray) -> float:
     mid = image[h // 3 : 2 * h // 3, w // 3 : 2 * w // 3].astype(np.int32)
     saturation = mid.max(-1) - mid.min(-1)
     return float((saturation > 80).mean())
+
+
+def strands_drawn(image: np.ndarray) -> bool:
+    """Whether a screenshot shows strands where the head is (``open_page``'s ``until``)."""
+    return hair_pixels(image) > 0.02
 
 
 def free_port() -> int:
@@ -138,8 +165,7 @@ def main(argv: list[str] | None = None) -> int:
     if reason := why_not():
         raise SystemExit(f"cannot take the screenshot: {reason}")
     with viewing(args.run) as url:
-        threading.Event().wait(1.0)  # the scene is sent on connect
-        page = open_page(url)
+        page = open_page(url, until=strands_drawn)
     args.png.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(args.png), page.image[..., ::-1])
     print(f"wrote {args.png} ({page.seconds:.1f} s to draw, {len(page.errors)} console errors)")

@@ -70,6 +70,8 @@ class ViewScene:
         up: ``(3,)`` unit up direction of the head (or +y).
         alignment: the run's or capture's
             :class:`recon.align.HeadAlignment`, or None.
+        refine: a run's :class:`recon.viewer.redensify.Redensify` (its fitted
+            guides, densified again with other settings), or None.
     """
 
     kind: str
@@ -85,6 +87,7 @@ class ViewScene:
     voxel: float = 0.002
     up: np.ndarray = field(default_factory=lambda: np.array([0.0, 1.0, 0.0]))
     alignment: object = None
+    refine: object = None
 
     def head_distance(self, points: np.ndarray) -> np.ndarray | None:
         """``(P,)`` signed distance (template metres) of ``points (P, 3)`` from
@@ -176,6 +179,7 @@ def _capture_scene(path: Path, max_image_size: int) -> ViewScene:
 def _run_scene(path: Path, max_image_size: int) -> ViewScene:
     from recon.align.transform import load_head_alignment
     from recon.capture import load_capture
+    from recon.viewer.redensify import Redensify
 
     try:
         metrics = json.loads((path / "metrics.json").read_text())
@@ -205,6 +209,7 @@ def _run_scene(path: Path, max_image_size: int) -> ViewScene:
     _geometry(scene, path / "geometry", align, head_frame)
     if (path / "codes.safetensors").is_file():
         scene.stages = _stage_guides(path / "codes.safetensors", align)
+        scene.refine = Redensify.of_run(path, align, metrics.get("export_frame", "capture"))
     return scene
 
 

@@ -10,7 +10,9 @@ Layers, each a toggle: the groom (line segments, coloured by
 the cameras (frustums with their photos), the geometry stage's line field
 (points coloured by tangent) and hair volume (its surface voxels). A click on
 a camera moves the view to that camera and shows its photo with the mask's
-outline and the projected strands in the side panel.
+outline and the projected strands in the side panel. For a run, the Refine
+panel densifies the fitted guides again with other wisps, stickiness and
+noise (:mod:`recon.viewer.redensify`) and exports the groom shown.
 """
 
 from __future__ import annotations
@@ -19,6 +21,8 @@ import contextlib
 import io
 import socket
 import threading
+import time
+from pathlib import Path
 
 import numpy as np
 
@@ -115,6 +119,12 @@ class Viewer:
         self.nodes: dict[str, object] = {}
         self._lock = threading.Lock()
         server.scene.set_up_direction(tuple(float(x) for x in scene.up))
+        # a hemisphere light instead of viser's image-based lighting: building the
+        # environment map is most of a page's first frame in a software renderer
+        # (the 150K-strand demo run drew in 8-11 s with it, 3-8 s without)
+        server.scene.configure_environment_map(None)
+        server.scene.add_light_hemisphere("/light", sky_color=(255, 255, 255),
+                                          ground_color=(120, 120, 130), intensity=2.0)  # fmt: skip
         ic = server.initial_camera
         ic.look_at = tuple(self.centre)
         ic.position = tuple(self.centre + self._front())
@@ -286,12 +296,69 @@ class Viewer:
                     for f in self.frustums:
                         f.visible = cams.value
 
+        if s.refine is not None and s.groom is not None:
+            self._refine_gui()
+
         if s.views:
             with gui.add_folder("Views"):
                 self.nodes["photo_label"] = gui.add_markdown("Click a camera to look through it.")
                 self.nodes["photo"] = gui.add_image(_thumbnail(s.views[0].image), label="photo")
                 pick = gui.add_slider("View", min=1, max=len(s.views), step=1, initial_value=1)
                 pick.on_update(lambda _e: self.show_view(int(pick.value) - 1))
+
+    # -------------------------------------------------------------- refine
+    def redensify(self, settings, progress=None) -> int:
+        """Replace the groom by the run's guides densified with ``settings``
+        (:class:`recon.viewer.redensify.RefineSettings`) and redraw it; returns
+        its strand count. The run's files are not changed."""
+        strands = self.scene.refine(settings, progress=progress)
+        self.scene.groom = strands
+        self.draw_groom()
+        return len(strands)
+
+    def export(self, path) -> Path:
+        """Write the groom shown, every strand, to ``path`` (relative: in the
+        run folder) in the run's export frame."""
+        return self.scene.refine.export(self.scene.groom, path)
+
+    def _refine_gui(self) -> None:
+        from recon.viewer.redensify import RefineSettings
+
+        gui, start = self.server.gui, self.scene.refine.settings
+        with gui.add_folder("Refine"):
+            gui.add_markdown(self.scene.refine.note)
+            wisps = gui.add_slider("Wisps", min=0, max=max(1000, start.wisps), step=10,
+                                   initial_value=start.wisps)  # fmt: skip
+            stick = gui.add_slider("Stickiness", min=0.0, max=max(1.0, start.stickiness),
+                                   step=0.01, initial_value=start.stickiness)  # fmt: skip
+            noise = gui.add_slider("Noise", min=0.0, max=max(0.5, start.noise), step=0.01,
+                                   initial_value=start.noise)  # fmt: skip
+            run = gui.add_button("Re-densify")
+            name = gui.add_text("Export as", initial_value="groom-edited.usd")
+            save = gui.add_button("Export")
+            status = gui.add_markdown("")
+
+        def busy(work) -> None:  # one at a time; the buttons say so
+            run.disabled = save.disabled = True
+            try:
+                status.content = work()
+            except GroomfitError as e:
+                status.content = f"**Not done**: {e}"
+            finally:
+                run.disabled = save.disabled = False
+
+        def redo() -> str:
+            t0 = time.perf_counter()
+            settings = RefineSettings(int(wisps.value), float(stick.value), float(noise.value))
+            n = self.redensify(settings, progress=lambda m: setattr(status, "content", m))
+            return f"{n} strands in {time.perf_counter() - t0:.0f} s (not saved: Export)"
+
+        def write() -> str:
+            status.content = "writing..."
+            return f"wrote {self.export(name.value.strip())}"
+
+        run.on_click(lambda _e: busy(redo))
+        save.on_click(lambda _e: busy(write))
 
 
 def _thumbnail(image: np.ndarray, size: int = 256) -> np.ndarray:

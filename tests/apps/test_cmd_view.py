@@ -9,7 +9,7 @@ import urllib.request
 import pytest
 
 from tests.apps.conftest import FAST, cli
-from tests.browser import hair_pixels, open_page, viewing, why_not
+from tests.browser import hair_pixels, open_page, strands_drawn, viewing, why_not
 
 # a tiny run with its report and stage 5b (the line field and volume layers)
 RUN_FLAGS = [f for f in FAST if f not in ("--no-report", "--no-grow")]
@@ -89,16 +89,67 @@ def test_live_server_serves_the_viewer(run):
             assert r.status == 200 and b"<html" in r.read(2000).lower()
 
 
-def test_the_viewer_draws_strands_in_a_real_browser(run, tmp_path):
+def test_the_viewer_draws_strands_in_a_real_browser_and_redensifies_them(run, tmp_path):
     _browser()
+
+    def redensify(page) -> None:  # the Refine panel's button, as a user clicks it
+        page.get_by_role("button", name="Re-densify").click()
+        page.get_by_text("strands in").wait_for(timeout=120_000)
+
     with viewing(run, max_strands=2000) as url:
-        page = open_page(url)
+        page = open_page(url, until=strands_drawn, then=redensify)
     assert page.errors == []
     assert hair_pixels(page.image) > 0.02, "no strands drawn where the head is"
 
 
 def test_the_report_3d_view_loads_without_a_server(run):
     _browser()
-    page = open_page((run / "report.html").as_uri(), frame="iframe.scene")
+    page = open_page((run / "report.html").as_uri(), frame="iframe.scene", until=strands_drawn)
     assert page.errors == []
     assert hair_pixels(page.image) > 0.02, "no strands in the report's 3D view"
+
+
+def test_refine_panel_redensifies_the_fitted_guides_and_exports_the_groom_shown(run):
+    import json
+
+    import numpy as np
+
+    from prior import GroomfitError
+    from prior.formats import read_curves
+    from recon.viewer import load_view_scene, serve
+    from recon.viewer.redensify import RefineSettings
+    from recon.viewer.server import stop
+    from tests.browser import free_port
+
+    scene = load_view_scene(run)
+    own = scene.refine.settings
+    assert own == RefineSettings(wisps=0, stickiness=0.15, noise=0.05)  # FAST's --wisps 0
+    fitted = scene.groom.copy()
+    viewer = serve(scene, port=free_port(), max_strands=300)
+    try:
+        # the run's own settings give back its stage 4, deterministically: every
+        # strand but those stage 5b grew through the line field
+        assert viewer.redensify(own) == len(fitted)
+        same = np.abs(scene.groom - fitted).max(axis=(1, 2)) < 1e-5
+        grown = json.loads((run / "metrics.json").read_text())["growth"]["grown"]
+        assert int((~same).sum()) == grown
+        # other settings give another groom, drawn instead
+        n = viewer.redensify(RefineSettings(wisps=40, stickiness=0.5, noise=0.2))
+        assert n == len(scene.groom) and np.abs(scene.groom - fitted).max(axis=(1, 2)).min() > 0
+        assert viewer.nodes["groom"].points.shape[0] == 300 * 48
+        with pytest.raises(GroomfitError, match="noise"):
+            viewer.redensify(RefineSettings(wisps=0, stickiness=0.0, noise=-1.0))
+        # the export writes every strand shown; the run's own files are refused
+        path = viewer.export("edited.usd")
+        try:
+            assert path == run / "edited.usd"
+            written = read_curves(path)
+            assert len(written.counts) == n
+            assert np.allclose(written.points.reshape(n, -1, 3), scene.groom, atol=1e-6)
+        finally:
+            path.unlink()
+        for name, why in (("groom.usd", "run's own file"), ("edited.txt", "cannot write")):
+            with pytest.raises(GroomfitError, match=why):
+                viewer.export(name)
+    finally:
+        stop(viewer.server)
