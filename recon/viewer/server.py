@@ -117,6 +117,7 @@ class Viewer:
         self.max_strands, self.color, self.draw = int(max_strands), color, draw
         self.centre, self.radius = _extent(scene)
         self.nodes: dict[str, object] = {}
+        self.strands_slider = None  # the GUI's Strands-shown slider
         self._lock = threading.Lock()
         server.scene.set_up_direction(tuple(float(x) for x in scene.up))
         # a hemisphere light instead of viser's image-based lighting: building the
@@ -267,6 +268,7 @@ class Viewer:
             n = len(s.groom)
             count = gui.add_slider("Strands shown", min=1, max=max(n, 2), step=1,
                                    initial_value=min(self.max_strands, n))  # fmt: skip
+            self.strands_slider = count  # a re-densified groom has another strand count
 
             @color.on_update
             def _(_event) -> None:
@@ -313,6 +315,8 @@ class Viewer:
         its strand count. The run's files are not changed."""
         strands = self.scene.refine(settings, progress=progress)
         self.scene.groom = strands
+        if self.strands_slider is not None:
+            self.strands_slider.max = max(len(strands), 2)
         self.draw_groom()
         return len(strands)
 

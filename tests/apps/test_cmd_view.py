@@ -137,6 +137,7 @@ def test_refine_panel_redensifies_the_fitted_guides_and_exports_the_groom_shown(
         n = viewer.redensify(RefineSettings(wisps=40, stickiness=0.5, noise=0.2))
         assert n == len(scene.groom) and np.abs(scene.groom - fitted).max(axis=(1, 2)).min() > 0
         assert viewer.nodes["groom"].points.shape[0] == 300 * 48
+        assert viewer.strands_slider.max == n  # the Strands-shown slider reaches every strand
         with pytest.raises(GroomfitError, match="noise"):
             viewer.redensify(RefineSettings(wisps=0, stickiness=0.0, noise=-1.0))
         # the export writes every strand shown; the run's own files are refused
