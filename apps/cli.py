@@ -18,6 +18,7 @@ from importlib.metadata import PackageNotFoundError, version
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from apps import (
+    cmd_batch,
     cmd_bench,
     cmd_calibrate,
     cmd_convert,
@@ -41,6 +42,7 @@ from prior import GroomfitError
 COMMANDS = (
     cmd_demo,
     cmd_reconstruct,
+    cmd_batch,
     cmd_view,
     cmd_priors,
     cmd_head,

@@ -15,6 +15,8 @@ def _default_output(name: str = "RESULTS.md") -> Path | None:
 
 
 def add_parser(sub) -> None:
+    from apps.cmd_batch import add_executor_flags
+
     p = sub.add_parser(
         "bench",
         help="run the reconstruction benchmark",
@@ -51,9 +53,29 @@ def add_parser(sub) -> None:
     p.add_argument("--reuse", action="store_true",
                    help="score finished runs found in the run folders instead of rerunning them "
                    "(continue an interrupted bench)")  # fmt: skip
+    add_executor_flags(p, default_workers="1: one run at a time, so that seconds compare")
     p.add_argument("--list", action="store_true", help="list scenes and methods and exit")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     p.set_defaults(run=run)
+
+
+def executor_options(args) -> dict:
+    """``run_bench``'s engine arguments of the flags: local processes one at a
+    time unless asked otherwise."""
+    from apps.cmd_batch import checked_engine
+
+    return {"engine": checked_engine(args, "local"), "workers": args.workers or 1,
+            "address": args.ray_address, "cpus_per_task": args.cpus_per_task,
+            "gpus_per_task": args.gpus_per_task or 0.0}  # fmt: skip
+
+
+def _spread(options: dict) -> str:
+    """The header's words for how the runs shared the machine."""
+    if options["engine"] == "ray":
+        return " Runs were spread over Ray, so their seconds are not comparable."
+    if options["workers"] > 1:
+        return f" {options['workers']} runs at a time shared the cores."
+    return ""
 
 
 def run(args) -> int:
@@ -72,19 +94,20 @@ def run(args) -> int:
         if args.methods:
             raise GroomfitError("--methods and --priors exclude each other")
         return _run_priors(args)
+    options = executor_options(args)
     output = args.output or _default_output()
     scene_dir = args.scene_dir or cache_dir() / "bench-scenes"
     cfg = RenderConfig(views=args.views, size=args.size)
     results = run_bench(
         scene_dir, args.methods, args.scenes, cfg, max_points=args.max_points,
-        progress=not args.json, reuse=args.reuse,
+        progress=not args.json, reuse=args.reuse, **options,
     )  # fmt: skip
     header = (
         "# Reconstruction benchmark\n\n"
         f"`groomfit bench` on {platform.machine()}, {_cores()} cores; scenes rendered at "
         f"{args.views} views x {args.size}², scored with `groomfit eval recon` metrics "
         "(point-wise precision/recall F1 at distance/angle thresholds, Chamfer in mm). "
-        "seconds and peak RSS are the method's own process."
+        "seconds and peak RSS are the method's own process." + _spread(options)
     )
     if output is not None:
         output.parent.mkdir(parents=True, exist_ok=True)
@@ -118,6 +141,7 @@ def _run_priors(args) -> int:
     )
     from recon.render import RenderConfig
 
+    options = executor_options(args)
     known = prior_names()
     if "all" in args.priors and len(args.priors) > 1:
         raise GroomfitError("--priors takes 'all' or a list of names, not both")
@@ -135,7 +159,7 @@ def _run_priors(args) -> int:
     results = run_bench(
         scene_dir, [prior_method(n) for n in names], args.scenes,
         RenderConfig(views=args.views, size=args.size), max_points=args.max_points,
-        progress=not args.json, reuse=args.reuse,
+        progress=not args.json, reuse=args.reuse, **options,
     )  # fmt: skip
     split = heldout_split()
     heldout = {}
@@ -156,7 +180,7 @@ def _run_priors(args) -> int:
         f"cores; the full reconstruction (fast preset) with each prior on the benchmark scenes "
         f"({args.views} views x {args.size}², see RESULTS.md), scored against the truth. "
         "'messiness vs GT' is paper Eq. 8 of the dense groom minus the truth's (20K strands each; "
-        "below zero = smoother than the truth)."
+        "below zero = smoother than the truth)." + _spread(options)
     )
     if output is not None:
         output.write_text(priors_markdown(results, names, header, heldout, figures))

@@ -7,9 +7,8 @@ import json
 import time
 from pathlib import Path
 
-import numpy as np
-
 from prior import GroomfitError
+from recon.metrics.truth import SCORE_POINTS  # per direction (README)
 
 DEMO_CAPTURE = Path(__file__).resolve().parents[1] / "examples" / "demo_capture"
 
@@ -42,41 +41,11 @@ def _finished_demo(out: Path) -> bool:
     return (out / "demo.json").is_file() and "export" in state.get("done", [])
 
 
-SCORE_POINTS = 300_000  # per direction, as `groomfit bench --max-points`: 29 s instead of 86
-
-
-def _score(capture: Path, groom: Path, frame: str) -> dict:
-    """``{"scores": ...}`` of the groom against the capture's ground truth, both
-    resampled to 100 points per strand (as ``groomfit eval recon``) and taken to
-    the template head frame with the true head transform, so the thresholds are
-    in millimetres (the capture's own frame is scaled); ``{}`` without a truth.
-    An unbiased, seeded estimate from :data:`SCORE_POINTS` query points per
-    direction (``groomfit eval recon`` gives the exact scores)."""
-    from prior.formats import read_curves
-    from prior.strands import resample_polylines
-    from recon.align import load_head_alignment
-    from recon.metrics import scores
-
-    gt_files = sorted((capture / "gt").glob("groom.*"))
-    truth = capture / "gt" / "head_transform.json"
-    if not gt_files or not truth.is_file():
-        return {}
-    alignment = load_head_alignment(truth)
-    grooms = []
-    for path, in_frame in ((groom, frame), (gt_files[0], "capture")):
-        c = read_curves(path)
-        pts = np.asarray(resample_polylines(c.points, c.counts, 100)[0], dtype=np.float64)
-        if in_frame == "head":  # the estimated head frame: back to the capture first
-            pts = load_head_alignment(Path(groom).parent / "head_transform.json").to_capture(pts)
-        grooms.append(alignment.to_template(pts))
-    s = scores(*grooms, max_points=SCORE_POINTS)
-    return {"scores": {k: round(v, 4) for k, v in s.items()}, "score_points": SCORE_POINTS}
-
-
 def run(args) -> int:
     from apps.cmd_reconstruct import config_from_args, print_summary, summary
     from apps.output import print_json
     from recon.fit import reconstruct
+    from recon.metrics.truth import truth_scores
     from recon.run_folder import RunFolder
 
     if not (args.capture / "images").is_dir():
@@ -94,7 +63,8 @@ def run(args) -> int:
         progress=not (args.quiet or args.json),
     )  # fmt: skip
     s = summary(result, time.perf_counter() - start)
-    s.update(_score(args.capture, result.paths["groom_data"], cfg.run.export_frame))
+    s.update(truth_scores(args.capture, result.paths["groom_data"], cfg.run.export_frame,
+                          max_points=SCORE_POINTS))  # fmt: skip
     RunFolder(args.output).claim("demo.json")
     (args.output / "demo.json").write_text(json.dumps(s, indent=1) + "\n")
     if args.json:

@@ -53,24 +53,18 @@ def config_from_args(args):
 
 
 def summary(result, seconds: float) -> dict:
+    from recon.batch import view_summary
+
     m = result.metrics
-    views = [v for v in m.get("views", []) if v.get("orientation_error_deg") is not None]
-    out = {
+    return {
         "output": str(result.out_dir),
         "strands": result.strands,
         "guides": m["guides"],
         "seconds": round(seconds, 3),
         "stage_seconds": {k: v["seconds"] for k, v in m["stages"].items()},
         "files": {k: str(v) for k, v in result.paths.items()},
+        **view_summary(m),
     }
-    if views:
-        import numpy as np
-
-        out["median_orientation_error_deg"] = round(
-            float(np.median([v["orientation_error_deg"] for v in views])), 2
-        )
-        out["mean_mask_iou"] = round(float(np.mean([v["mask_iou"] for v in m["views"]])), 4)
-    return out
 
 
 def print_summary(s: dict) -> None:

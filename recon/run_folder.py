@@ -25,6 +25,7 @@ MANIFEST = "groomfit-run.json"
 OUTPUTS = (
     "checkpoints", "orient", "report", "geometry", "head_transform.json", "groom.data", "groom.usd",
     "groom.abc", "guides.usd", "codes.safetensors", "metrics.json", "report.html", "demo.json",
+    "summary.json",
 )  # fmt: skip
 """Every name a run may write in its folder (the folders first)."""
 

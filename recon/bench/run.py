@@ -1,16 +1,17 @@
-"""Running the benchmark: every (scene, method) in a fresh process, then scored.
+"""Running the benchmark: every (scene, method) a task in a fresh process, then scored.
 
-Each run is a spawned process so ``seconds`` and ``peak_rss_mb`` are its own;
-it writes ``pred.ply`` and ``result.json`` into its run folder
-(:func:`run_dir`). Scoring (:func:`recon.metrics.scores`, plus the messiness
-difference to the ground truth) happens afterwards in the parent, against
-``gt/groom.*``.
+Each run is a task of :mod:`recon.executor` (local processes, one at a time
+by default, or Ray on one machine or a cluster) so ``seconds`` and
+``peak_rss_mb`` are its own; it writes ``pred.ply`` and ``result.json`` into
+its run folder (:func:`run_dir`). Scoring (:func:`recon.metrics.scores`, plus
+the messiness difference to the ground truth) happens afterwards in the
+parent, against ``gt/groom.*``, in the order of the scenes and methods, so the
+table is the same however the runs were spread.
 """
 
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
 import time
 from pathlib import Path
 
@@ -25,10 +26,12 @@ from recon.bench.methods import (
     segment_points,
 )
 from recon.bench.scenes import SCENES, BenchScene, build_scene, real_dev_dir
+from recon.executor import Task, available_cores, peak_rss_mb, run_tasks
 
 __all__ = [
     "peak_rss_mb",
     "run_dir",
+    "method_task",
     "run_method",
     "run_bench",
     "messiness_mm",
@@ -39,41 +42,24 @@ __all__ = [
 ]
 
 
-def peak_rss_mb() -> float:
-    """This process's peak resident memory in MB.
-
-    Linux: ``VmHWM`` of ``/proc/self/status``, which starts afresh at exec;
-    ``ru_maxrss`` would carry the peak of the parent a spawned worker was
-    forked from. Elsewhere ``ru_maxrss`` (kB on Linux/BSD, bytes on macOS).
-    """
-    import resource
-    import sys
-
-    try:
-        for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1]) / 1024
-    except OSError:
-        pass
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    return peak / 2**20 if sys.platform == "darwin" else peak / 1024
-
-
 def run_dir(scene_root: Path, scene: str, method: str) -> Path:
     """``scene_root/runs/<scene>/<method>`` (``:`` of ``prior:NAME`` as ``-``)."""
     return Path(scene_root) / "runs" / scene / method.replace(":", "-")
 
 
-def _worker(name: str, capture_dir: str, work: str, result: str) -> None:
-    """The spawned process of :func:`run_method` (a module-level function, so
-    the ``spawn`` start method can import it by name)."""
+def method_task(name: str, capture_dir: str, work: str) -> dict:
+    """One (scene, method) run, in its own process (a :class:`recon.executor.Task`):
+    the method's groom written to ``work/pred.ply`` and its ``{"seconds",
+    "peak_rss_mb"}`` to ``work/result.json`` and returned."""
     from prior.formats import write_curves
 
     start = time.perf_counter()
     groom = resolve_method(name)(Path(capture_dir), Path(work))
     seconds = time.perf_counter() - start
     write_curves(Path(work) / "pred.ply", groom, "m")
-    Path(result).write_text(json.dumps({"seconds": seconds, "peak_rss_mb": peak_rss_mb()}))
+    usage = {"seconds": seconds, "peak_rss_mb": peak_rss_mb()}
+    (Path(work) / "result.json").write_text(json.dumps(usage))
+    return usage
 
 
 def run_method(name: str, capture_dir: Path, work: Path) -> tuple[Curves, dict]:
@@ -84,18 +70,19 @@ def run_method(name: str, capture_dir: Path, work: Path) -> tuple[Curves, dict]:
     from prior.formats import read_curves
 
     resolve_method(name)  # unknown names fail here, not in the worker
-    work = Path(work)
+    task = _method_task(name, Path(capture_dir), Path(work), cpus=available_cores())
+    outcome = run_tasks([task], workers=1, retries=0)[0]
+    if not outcome.ok:
+        raise GroomfitError(f"method {name} failed on {capture_dir}: {outcome.error}")
+    return read_curves(Path(work) / "pred.ply"), outcome.value
+
+
+def _method_task(name: str, capture: Path, work: Path, cpus: int, gpus: float = 0.0) -> Task:
+    """The task of method ``name`` on ``capture``, keyed ``scene/method``."""
     work.mkdir(parents=True, exist_ok=True)
-    result = work / "result.json"
-    result.unlink(missing_ok=True)
-    proc = mp.get_context("spawn").Process(
-        target=_worker, args=(name, str(capture_dir), str(work), str(result))
-    )
-    proc.start()
-    proc.join()
-    if proc.exitcode != 0 or not result.is_file():
-        raise RuntimeError(f"method {name} failed on {capture_dir} (exit code {proc.exitcode})")
-    return read_curves(work / "pred.ply"), json.loads(result.read_text())
+    (work / "result.json").unlink(missing_ok=True)
+    key = f"{work.parent.name}/{work.name}"  # run_dir's scene/method
+    return Task(key, method_task, (name, str(capture), str(work)), cpus, gpus)
 
 
 def _chosen_scenes(scenes: list[str] | None, specs: tuple[BenchScene, ...]) -> list[BenchScene]:
@@ -180,6 +167,11 @@ def run_bench(
     max_points: int | None = None,
     progress: bool = True,
     reuse: bool = False,
+    engine: str = "local",
+    workers: int = 1,
+    address: str | None = None,
+    cpus_per_task: int | None = None,
+    gpus_per_task: float = 0.0,
 ) -> dict:
     """Render (or reuse) the scenes, run every method, score.
 
@@ -189,34 +181,59 @@ def run_bench(
     bench) is scored again instead of rerun; its seconds and peak RSS are
     those of that run.
 
+    Every run is a task of :func:`recon.executor.run_tasks` (``engine``,
+    ``workers``, ``address``; ``cpus_per_task`` torch threads, by default the
+    cores over ``workers``): one at a time by default, so seconds compare.
+    The results do not depend on how the runs were spread (deterministic fits)
+    as long as each run has the same threads (``cpus_per_task``): float sums
+    over other thread counts differ in the last digits.
+
     Returns ``{"methods": {NAME: {METRIC: mean}}, "scenes": {SCENE: {NAME:
     {METRIC: value}}}}`` with the metric keys of :func:`recon.metrics.scores`
     plus ``messiness_rel_mm``, ``seconds`` and ``peak_rss_mb``. Scenes whose
     data is missing (the real grooms without ``../shared``) are skipped with a
     message.
+
+    Raises:
+        GroomfitError: an unknown method or scene, or a run that failed (after
+        every other run has finished; their predictions stay for ``reuse``).
     """
     from prior.formats import read_curves
 
     methods = list(methods or DEFAULT_METHODS)
     for m in methods:
         resolve_method(m)
-    out: dict = {"methods": {}, "scenes": {}}
+    cpus = cpus_per_task or max(1, available_cores() // max(1, workers))
+    captures, tasks = {}, []
     for scene in _chosen_scenes(scenes, scene_specs):
         if scene.category is None and real_dev_dir() is None:
             print(f"bench: skipping {scene.name} (../shared/data/real-dev is not present)")
             continue
         if progress:
             print(f"bench: scene {scene.name}", flush=True)
-        capture = build_scene(scene, scene_root, cfg, progress=progress)
-        gt = read_curves(next((capture / "gt").glob("groom.*")))
-        out["scenes"][scene.name] = {}
+        captures[scene.name] = build_scene(scene, scene_root, cfg, progress=progress)
         for m in methods:
             work = run_dir(scene_root, scene.name, m)
-            if reuse and (work / "result.json").is_file() and (work / "pred.ply").is_file():
-                pred = read_curves(work / "pred.ply")
-                usage = json.loads((work / "result.json").read_text())
-            else:
-                pred, usage = run_method(m, capture, work)
+            if not (reuse and (work / "result.json").is_file() and (work / "pred.ply").is_file()):
+                tasks.append(_method_task(m, captures[scene.name], work, cpus, gpus_per_task))
+
+    def done(o) -> None:
+        if progress:
+            state = f"{o.seconds:.1f} s" if o.ok else f"failed: {o.error}"
+            print(f"  {o.key}: {state}", flush=True)
+
+    outcomes = run_tasks(tasks, engine=engine, workers=workers, address=address, on_done=done)
+    failed = [o for o in outcomes if not o.ok]
+    if failed:
+        raise GroomfitError("; ".join(f"{o.key} failed ({o.error})" for o in failed))
+    out: dict = {"methods": {}, "scenes": {}}
+    for name, capture in captures.items():
+        gt = read_curves(next((capture / "gt").glob("groom.*")))
+        out["scenes"][name] = {}
+        for m in methods:
+            work = run_dir(scene_root, name, m)
+            pred = read_curves(work / "pred.ply")
+            usage = json.loads((work / "result.json").read_text())
             if m in POINT_SET_METHODS:
                 metrics = score_point_set(pred, gt, capture, usage, max_points)
                 line = (f"precision_3mm_30deg {metrics['precision_3mm_30deg']:.3f}  "
@@ -225,9 +242,9 @@ def run_bench(
                 metrics = score_run(pred, gt, usage, max_points)
                 line = (f"f1_3mm_30deg {metrics['f1_3mm_30deg']:.3f}  "
                         f"chamfer {metrics['chamfer_mm']:.1f} mm")  # fmt: skip
-            out["scenes"][scene.name][m] = metrics
+            out["scenes"][name][m] = metrics
             if progress:
-                print(f"  {m}: {line}  {usage['seconds']:.1f} s", flush=True)
+                print(f"  {name} {m}: {line}  {usage['seconds']:.1f} s", flush=True)
     for m in methods:
         rows = [s[m] for s in out["scenes"].values() if m in s]
         if rows:

@@ -273,3 +273,25 @@ def test_a_real_groom_on_its_own_head_brings_that_head_along(real_dev, tmp_path)
     t_verts, t_faces = truth_head(capture)  # the template, where the registration put it
     _, d_template, _ = trimesh.proximity.closest_point(trimesh.Trimesh(t_verts, t_faces), roots)
     assert np.median(d_template) > np.median(d_own), (np.median(d_template), np.median(d_own))
+
+
+def _without_usage(results: dict, scene: str) -> dict:
+    return {m: {k: v for k, v in row.items() if k not in ("seconds", "peak_rss_mb")}
+            for m, row in results["scenes"][scene].items()}  # fmt: skip
+
+
+@pytest.mark.parametrize("engine", ["local", "ray"])
+def test_runs_spread_over_workers_give_the_sequential_table(bench_run, engine):
+    from recon.executor import available_cores, ray_available
+
+    if engine == "ray" and not ray_available():
+        pytest.skip("Ray is not installed: pip install -e '.[cluster]'")
+    root, res, _ = bench_run
+    scenes = (BenchScene("tiny_bob", "bob", 2_000_000, roots=120),
+              BenchScene("tiny_curly", "short_curly", 2_000_001, roots=120))  # fmt: skip
+    spread = run_bench(root, ["mean"], None, TINY, scene_specs=scenes, max_points=POINTS,
+                       progress=False, engine=engine, workers=2 if engine == "local" else 1,
+                       cpus_per_task=available_cores())  # fmt: skip
+    # the same torch threads per run as the sequential runs: the same floats
+    assert set(spread["scenes"]) == {"tiny_bob", "tiny_curly"}
+    assert _without_usage(spread, "tiny_bob") == _without_usage(res, "tiny_bob")
