@@ -113,9 +113,11 @@ def current_stage(run_dir: Path) -> str:
     """What a running capture is doing: the first stage of
     :data:`recon.fit.STAGES` its checkpoint has not finished, with the step of
     an optimisation stage (``"strands 40"``); ``"starting"`` before its first
-    checkpoint."""
+    checkpoint, ``"waiting"`` before its run folder exists."""
     from recon.fit import STAGES
 
+    if not Path(run_dir).is_dir():
+        return "waiting"
     state = _state(Path(run_dir))
     if state is None:
         return "starting"
@@ -193,6 +195,13 @@ def write_summary(out: Path, rows: dict[str, dict], meta: dict) -> tuple[Path, P
     return paths
 
 
+def _how(meta: dict) -> str:
+    cpus = f"{meta.get('cpus_per_task', '?')} CPU(s) each"
+    if meta.get("engine") == "ray":
+        return f"on Ray, as many at once as its CPUs allow, {cpus}"
+    return f"{meta.get('workers', '?')} local process(es) at once, {cpus}"
+
+
 def batch_markdown(rows: dict[str, dict], meta: dict) -> str:
     """The summary table of a batch (``OUT/batch.md``)."""
 
@@ -203,8 +212,7 @@ def batch_markdown(rows: dict[str, dict], meta: dict) -> str:
     lines = [
         "# groomfit batch",
         "",
-        f"{ok} of {len(rows)} captures reconstructed; engine {meta.get('engine', '?')}, "
-        f"{meta.get('workers', '?')} at once, {meta.get('cpus_per_task', '?')} CPU(s) each; "
+        f"{ok} of {len(rows)} captures reconstructed; {_how(meta)}; "
         f"wall time {meta.get('seconds', 0):.0f} s.",
         "",
         "| capture | status | seconds | peak memory (GB) | strands | median orientation "
