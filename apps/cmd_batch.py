@@ -99,8 +99,10 @@ def resources(args, tasks: int, device: str = "cpu") -> tuple[str, int | None, i
     engine = checked_engine(args, "auto")
     cores = available_cores()
     at_once = args.workers or max(1, min(tasks, cores))
+    if device.startswith("cuda") and engine == "local" and args.workers is None:
+        at_once = 1  # local workers would share the one device: one at a time
     cpus = args.cpus_per_task or max(1, cores // at_once)
-    workers = (args.workers or max(1, cores // cpus)) if engine == "local" else None
+    workers = (args.workers or max(1, min(at_once, cores // cpus))) if engine == "local" else None
     gpus = args.gpus_per_task
     if gpus is None:
         gpus = 1.0 if device.startswith("cuda") else 0.0
@@ -125,6 +127,11 @@ class Progress:
             print(f"\r\x1b[K{line}", end=end, file=sys.stderr, flush=True)
         elif keep:
             print(line, file=sys.stderr, flush=True)
+
+    def say(self, line: str) -> None:
+        """A line of its own (nothing when empty)."""
+        if line:
+            self._print(line)
 
     def start(self, task) -> None:
         self.stages[task.key] = "waiting"
@@ -155,80 +162,86 @@ class Progress:
             self._print(line)
 
 
-def run(args) -> int:
-    from apps.cmd_reconstruct import config_from_args
-    from apps.output import print_json
-    from recon.batch import (
-        BATCH_JSON,
-        LOGS,
-        batch_markdown,
-        finished_row,
-        plan,
-        reconstruct_capture,
-        write_summary,
-    )
-    from recon.executor import Task, run_tasks
+def _rows(captures, cfg, overwrite: bool) -> tuple[dict[str, dict], list]:
+    """The rows of the captures an earlier run of this batch finished with
+    these settings (skipped) and the captures to run."""
+    from recon.batch import finished_row
 
-    t0 = time.perf_counter()
-    captures = plan(args.captures, args.output)
-    cfg = config_from_args(args)
-    if args.score_points < 0:
-        raise GroomfitError(f"--score-points must be >= 0, not {args.score_points}")
-    rows: dict[str, dict] = {}
-    todo = []
+    rows, todo = {}, []
     for c in captures:
-        row = None if args.overwrite else finished_row(c.out)
+        row = None if overwrite else finished_row(c.out, cfg, c.capture)
         if row is not None:
             rows[c.name] = {**row, "status": "done earlier"}
         else:
             rows[c.name] = {"status": "waiting"}
             todo.append(c)
+    return rows, todo
+
+
+def _failed_row(outcome, log: Path) -> dict:
+    return {"status": "failed", "error": outcome.error, "seconds": round(outcome.seconds, 1),
+            "peak_rss_mb": round(outcome.peak_rss_mb) or None, "attempts": outcome.attempts,
+            "log": str(log)}  # fmt: skip
+
+
+def run(args) -> int:
+    from apps.cmd_reconstruct import config_from_args
+    from apps.output import print_json
+    from recon.batch import BATCH_JSON, LOGS, batch_markdown, plan, reconstruct_capture
+    from recon.batch import write_summary as write
+    from recon.executor import Task, run_tasks
+
+    t0, since = time.perf_counter(), time.time()
+    captures = plan(args.captures, args.output)
+    cfg = config_from_args(args)
+    if args.score_points < 0:
+        raise GroomfitError(f"--score-points must be >= 0, not {args.score_points}")
+    rows, todo = _rows(captures, cfg, args.overwrite)
     engine, workers, cpus, gpus = resources(args, len(todo), cfg.run.device)
     meta = {"engine": engine, "workers": workers if engine == "local" else "ray",
             "cpus_per_task": cpus, "gpus_per_task": gpus, "seconds": 0.0}  # fmt: skip
-    logs = args.output / LOGS
-    tasks = [Task(c.name, reconstruct_capture,
-                  (str(c.capture), str(c.out), cfg, args.overwrite, str(logs / f"{c.name}.log"),
-                   args.score_points),
-                  cpus, gpus) for c in todo]  # fmt: skip
+    logs = args.output.resolve() / LOGS
+    tasks = [Task(c.name, reconstruct_capture, (str(c.capture), str(c.out), cfg, args.overwrite,
+                  str(logs / f"{c.name}.log"), args.score_points, since), cpus, gpus)
+             for c in todo]  # fmt: skip
     progress = Progress(captures, args.quiet or args.json)
-    if rows and not args.quiet and not args.json:
-        skipped = [n for n, r in rows.items() if r["status"] == "done earlier"]
-        if skipped:
-            print(f"batch: {len(skipped)} finished earlier, skipped: {', '.join(skipped)}",
-                  file=sys.stderr)  # fmt: skip
-        print(
-            f"batch: {len(tasks)} capture(s) to run, {engine} engine, "
-            f"{meta['workers']} at once, {cpus} CPU(s) each; logs in {logs}",
-            file=sys.stderr,
-        )
+    skipped = [n for n, r in rows.items() if r["status"] == "done earlier"]
+    progress.say(f"batch: {len(skipped)} finished earlier, skipped: {', '.join(skipped)}"
+                 if skipped else "")  # fmt: skip
+    progress.say(f"batch: {len(tasks)} capture(s) to run, {engine} engine, "
+                 f"{meta['workers']} at once, {cpus} CPU(s) each; logs in {logs}")  # fmt: skip
+
+    def save() -> None:
+        write(args.output, rows, dict(meta, seconds=round(time.perf_counter() - t0, 1)))
+
+    def started(task) -> None:
+        progress.start(task)
+        rows[task.key] = {"status": "running" if engine == "local" else "submitted"}
+        save()
 
     def ended(outcome) -> None:
         progress.end(outcome)
         if outcome.ok:
             rows[outcome.key] = {**outcome.value, "attempts": outcome.attempts}
         else:
-            log = logs / f"{outcome.key}.log"
-            rows[outcome.key] = {"status": "failed", "error": outcome.error,
-                                 "seconds": round(outcome.seconds, 1),
-                                 "peak_rss_mb": round(outcome.peak_rss_mb) or None,
-                                 "attempts": outcome.attempts, "log": str(log)}  # fmt: skip
-        write_summary(args.output, rows, dict(meta, seconds=time.perf_counter() - t0))
+            rows[outcome.key] = _failed_row(outcome, logs / f"{outcome.key}.log")
+        save()
 
-    def started(task) -> None:
-        progress.start(task)
-        rows[task.key] = {"status": "running"}
-        write_summary(args.output, rows, dict(meta, seconds=time.perf_counter() - t0))
-
-    write_summary(args.output, rows, meta)
-    run_tasks(tasks, engine=engine, workers=workers, address=args.ray_address,
-              on_start=started, on_done=ended, on_tick=progress.tick)  # fmt: skip
+    try:
+        run_tasks(tasks, engine=engine, workers=workers, address=args.ray_address,
+                  on_start=started, on_done=ended, on_tick=progress.tick)  # fmt: skip
+    except BaseException:  # Ctrl-C, a signal: the finished rows stay, the others say so
+        if any(r["status"] in ("running", "submitted") for r in rows.values()):
+            for r in rows.values():
+                if r["status"] in ("running", "submitted"):
+                    r["status"] = "interrupted"
+            save()
+        raise
     meta["seconds"] = round(time.perf_counter() - t0, 1)
-    write_summary(args.output, rows, meta)
-    failed = [n for n, r in rows.items() if r["status"] == "failed"]
+    write(args.output, rows, meta)
     if args.json:
         print_json({**meta, "captures": rows})
     else:
         print(batch_markdown(rows, meta))
         print(f"wrote {args.output / BATCH_JSON} and batch.md")
-    return 1 if failed else 0
+    return 1 if any(r["status"] == "failed" for r in rows.values()) else 0

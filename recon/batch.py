@@ -73,7 +73,11 @@ def plan(captures: list[Path], out: Path) -> list[BatchCapture]:
     for c in captures:
         if out.resolve() == c.resolve() or c.resolve() in out.resolve().parents:
             raise GroomfitError(f"the output folder {out} must not be inside the capture {c}")
-    return [BatchCapture(n, c, out / n) for n, c in zip(names, captures, strict=True)]
+    # absolute: a worker (a Ray node) may start in another folder
+    return [
+        BatchCapture(n, c.resolve(), out.resolve() / n)
+        for n, c in zip(names, captures, strict=True)
+    ]
 
 
 def view_summary(metrics: dict) -> dict:
@@ -97,11 +101,18 @@ def _state(run_dir: Path) -> dict | None:
         return None
 
 
-def finished_row(run_dir: Path) -> dict | None:
-    """The row of a capture this batch (or an earlier run of it) finished:
-    its ``summary.json`` when the run's last stage is done, else None."""
+def finished_row(run_dir: Path, config, capture: Path) -> dict | None:
+    """The row of a capture an earlier run of this batch finished: its
+    ``summary.json`` when the run's last stage is done with these settings
+    (``config``, a :class:`recon.config.FitConfig`) on this ``capture``, else
+    None (a run with other settings is rerun, and its checkpoint refuses to
+    resume, as ``groomfit reconstruct`` does)."""
     state = _state(Path(run_dir))
     if state is None or "export" not in state.get("done", []):
+        return None
+    if state.get("config") != config.to_dict() or state.get("capture") != str(
+        Path(capture).resolve()
+    ):
         return None
     try:
         return json.loads((Path(run_dir) / SUMMARY).read_text())
@@ -110,10 +121,11 @@ def finished_row(run_dir: Path) -> dict | None:
 
 
 def current_stage(run_dir: Path) -> str:
-    """What a running capture is doing: the first stage of
-    :data:`recon.fit.STAGES` its checkpoint has not finished, with the step of
-    an optimisation stage (``"strands 40"``); ``"starting"`` before its first
-    checkpoint, ``"waiting"`` before its run folder exists."""
+    """What a running capture is doing: the stage of :data:`recon.fit.STAGES`
+    after the last one its checkpoint finished (a prior without a hairstyle
+    code never finishes that stage), with the step of an optimisation stage
+    (``"strands 40"``); ``"starting"`` before its first checkpoint,
+    ``"waiting"`` before its run folder exists."""
     from recon.fit import STAGES
 
     if not Path(run_dir).is_dir():
@@ -121,24 +133,30 @@ def current_stage(run_dir: Path) -> str:
     state = _state(Path(run_dir))
     if state is None:
         return "starting"
-    done = state.get("done", [])
-    stage = next((s for s in STAGES if s not in done), "export")
+    done = [STAGES.index(s) for s in state.get("done", []) if s in STAGES]
+    stage = STAGES[min(max(done, default=-1) + 1, len(STAGES) - 1)]
     if state.get("stage") == stage and state.get("step"):
         return f"{stage} {state['step']}"
     return stage
 
 
 def reconstruct_capture(capture: str, out: str, config, overwrite: bool, log: str,
-                        score_points: int = 300_000) -> dict:  # fmt: skip
+                        score_points: int = 300_000, since: float = 0.0) -> dict:  # fmt: skip
     """The task of one capture: reconstruct ``capture`` into ``out`` (resuming
     an interrupted run there unless ``overwrite``), score it against the
     capture's ground truth when it has one (:func:`recon.metrics.truth.truth_scores`
     from ``score_points`` points per direction; 0: not scored), write the row
-    to ``out/summary.json`` and return it. Progress goes to the file ``log``.
+    to ``out/summary.json`` and return it. Progress goes to the file ``log``,
+    which the task holds locked (a second batch on the same folder fails).
+
+    ``since`` is when the batch started (``time.time()``): a checkpoint newer
+    than that is this batch's own, from an attempt whose worker died, and is
+    resumed even with ``overwrite``.
 
     Raises:
         GroomfitError: whatever stops the reconstruction (a capture that does
-        not load, a checkpoint made with other settings, ...).
+        not load, a checkpoint made with other settings, ...), or another
+        process working on this capture.
     """
     from recon.executor import peak_rss_mb
     from recon.run_folder import RunFolder
@@ -147,8 +165,12 @@ def reconstruct_capture(capture: str, out: str, config, overwrite: bool, log: st
     log.parent.mkdir(parents=True, exist_ok=True)
     os.environ.setdefault("TQDM_MININTERVAL", "10")  # a log file, not a terminal
     t0 = time.perf_counter()
+    state = out / "checkpoints" / "state.json"
+    if overwrite and state.is_file() and state.stat().st_mtime >= since:
+        overwrite = False  # this batch's own checkpoint: a retry resumes it
     with open(log, "a", buffering=1) as f, contextlib.redirect_stderr(f), \
             contextlib.redirect_stdout(f):  # fmt: skip
+        _lock(f, capture)
         print(f"groomfit batch: {capture} -> {out} ({time.strftime('%Y-%m-%d %H:%M:%S')})")
         try:
             row = _reconstruct_row(capture, out, config, overwrite, score_points)
@@ -163,6 +185,20 @@ def reconstruct_capture(capture: str, out: str, config, overwrite: bool, log: st
     return row
 
 
+def _lock(f, capture: str) -> None:
+    """Hold an exclusive lock on the open log ``f`` until it closes (POSIX;
+    elsewhere nothing is locked)."""
+    try:
+        import fcntl
+    except ImportError:
+        return
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        raise GroomfitError(f"{capture}: another process is reconstructing it into the same "
+                            "folder (a batch still running, or its orphaned worker)") from None  # fmt: skip
+
+
 def _reconstruct_row(capture: str, out: Path, config, overwrite: bool, score_points: int) -> dict:
     from recon.fit import reconstruct
     from recon.metrics.truth import truth_scores
@@ -172,7 +208,8 @@ def _reconstruct_row(capture: str, out: Path, config, overwrite: bool, score_poi
         print("resuming the interrupted run")
     result = reconstruct(capture, out, config, resume=resume, overwrite=overwrite, progress=True)
     row = {"status": "done", "strands": result.strands, "guides": result.metrics["guides"],
-           **view_summary(result.metrics), "resumed": resume}  # fmt: skip
+           **view_summary(result.metrics), "resumed": resume,
+           "fit_seconds": result.metrics["seconds"]}  # fmt: skip
     scored = score_points and truth_scores(
         Path(capture), result.paths["groom_data"], config.run.export_frame, max_points=score_points
     )
@@ -221,6 +258,8 @@ def batch_markdown(rows: dict[str, dict], meta: dict) -> str:
     ]
     for name, r in rows.items():
         status = r.get("status", "?")
+        if r.get("resumed") and status == "done":
+            status = "done (resumed)"
         if r.get("error"):
             status += f": {r['error']}".replace("|", "/")
         peak = r["peak_rss_mb"] / 1024 if r.get("peak_rss_mb") else None

@@ -73,7 +73,10 @@ class Outcome:
         error: one line saying why it failed ("" when ok).
         seconds: wall time of its last attempt, in its worker.
         peak_rss_mb: peak resident memory of that worker (MB).
-        attempts: 1, or more after worker crashes.
+        attempts: 1, or more after worker crashes (Ray: 1 unless every
+            attempt's worker died; Ray retries without saying).
+        traceback: the traceback of an exception that is not a
+            :class:`GroomfitError` (a bug rather than bad input), else "".
     """
 
     key: str
@@ -83,6 +86,7 @@ class Outcome:
     seconds: float = 0.0
     peak_rss_mb: float = 0.0
     attempts: int = 1
+    traceback: str = ""
 
 
 def peak_rss_mb() -> float:
@@ -125,21 +129,25 @@ def one_line(e: BaseException) -> str:
     return text if isinstance(e, GroomfitError) else f"{type(e).__name__}: {text}".rstrip(": ")
 
 
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+
+
 def _call(fn: Callable, args: tuple, cpus: int) -> dict:
-    """Run ``fn(*args)`` here (the worker) with ``cpus`` torch threads."""
-    os.environ["OMP_NUM_THREADS"] = str(cpus)  # when torch is not loaded yet
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as the CLI (apps/cli.py)
+    """Run ``fn(*args)`` here (the worker) with ``cpus`` torch threads (the
+    local engine also sets :data:`THREAD_VARIABLES` before the worker starts:
+    numpy and torch read them when they load, before this runs)."""
     import torch
 
     torch.set_num_threads(max(1, int(cpus)))
     t0 = time.perf_counter()
+    trace = ""
     try:
         value, ok, error = fn(*args), True, ""
     except Exception as e:  # the task's own failure: reported, not retried
         value, ok, error = None, False, one_line(e)
-        if not isinstance(e, GroomfitError):  # a bug, not bad input: its traceback
-            traceback.print_exc()
-    return {"ok": ok, "value": value, "error": error,
+        if not isinstance(e, GroomfitError):  # a bug, not bad input
+            trace = traceback.format_exc()
+    return {"ok": ok, "value": value, "error": error, "traceback": trace,
             "seconds": time.perf_counter() - t0, "peak_rss_mb": peak_rss_mb()}  # fmt: skip
 
 
@@ -205,6 +213,38 @@ def run_tasks(
     return [done[k] for k in keys]
 
 
+def _start(ctx, task: Task):
+    """A spawned worker for ``task`` and the end of the pipe it answers on; the
+    thread variables are set in the environment it starts with."""
+    receive, send = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_local_worker, args=(send, task.fn, task.args, task.cpus),
+                       name=f"groomfit-{task.key}", daemon=False)  # fmt: skip
+    saved = {k: os.environ.get(k) for k in (*THREAD_VARIABLES, "OMP_WAIT_POLICY")}
+    os.environ.update(dict.fromkeys(THREAD_VARIABLES, str(task.cpus)))
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as the CLI (apps/cli.py)
+    try:
+        proc.start()
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    send.close()
+    return proc, receive
+
+
+def _stop(proc, timeout_s: float = 10.0) -> None:
+    """End a worker: wait for it, then terminate it, then kill it."""
+    proc.join(timeout_s)
+    if proc.is_alive():
+        proc.terminate()
+        proc.join(timeout_s)
+    if proc.is_alive():
+        proc.kill()
+        proc.join()
+
+
 def _run_local(tasks, workers, retries, on_start, on_done, on_tick) -> dict[str, Outcome]:
     ctx = mp.get_context("spawn")
     waiting = list(tasks)
@@ -212,42 +252,42 @@ def _run_local(tasks, workers, retries, on_start, on_done, on_tick) -> dict[str,
     running: dict[str, tuple] = {}  # key -> (task, process, connection)
     done: dict[str, Outcome] = {}
     last_tick = time.monotonic()
-    while waiting or running:
-        while waiting and len(running) < workers:
-            task = waiting.pop(0)
-            attempts[task.key] += 1
-            receive, send = ctx.Pipe(duplex=False)
-            proc = ctx.Process(target=_local_worker, args=(send, task.fn, task.args, task.cpus),
-                               name=f"groomfit-{task.key}", daemon=False)  # fmt: skip
-            proc.start()
-            send.close()
-            running[task.key] = (task, proc, receive)
-            if attempts[task.key] == 1:
-                on_start(task)
-        ready = mp.connection.wait([r for _, _, r in running.values()], timeout=TICK_S)
-        for key in [k for k, (_, _, r) in running.items() if r in ready]:
-            task, proc, receive = running.pop(key)
-            try:
-                result = receive.recv()
-            except (EOFError, OSError):  # the worker died before it answered
-                result = None
+    try:
+        while waiting or running:
+            while waiting and len(running) < workers:
+                task = waiting.pop(0)
+                attempts[task.key] += 1
+                running[task.key] = (task, *_start(ctx, task))
+                if attempts[task.key] == 1:
+                    on_start(task)
+            ready = mp.connection.wait([r for _, _, r in running.values()], timeout=TICK_S)
+            for key in [k for k, (_, _, r) in running.items() if r in ready]:
+                task, proc, receive = running.pop(key)
+                try:
+                    result = receive.recv()
+                except (EOFError, OSError):  # the worker died before it answered
+                    result = None
+                receive.close()
+                _stop(proc, 60.0)
+                if result is None and attempts[key] <= retries:
+                    waiting.insert(0, task)
+                    continue
+                if result is None:
+                    why = f"the worker died (exit code {proc.exitcode}) after {attempts[key]} attempt(s)"  # fmt: skip
+                    outcome = Outcome(key, False, error=why, attempts=attempts[key])
+                else:
+                    outcome = Outcome(key, attempts=attempts[key], **result)
+                done[key] = outcome
+                on_done(outcome)
+            if time.monotonic() - last_tick >= TICK_S and running:
+                on_tick(list(running))
+                last_tick = time.monotonic()
+    finally:  # Ctrl-C, a signal, an error in a callback: no worker outlives the run
+        for _, proc, _receive in running.values():
+            proc.terminate()
+        for _, proc, receive in running.values():
+            _stop(proc, 5.0)
             receive.close()
-            proc.join()
-            if result is None and attempts[key] <= retries:
-                waiting.insert(0, task)
-                continue
-            if result is None:
-                why = (
-                    f"the worker died (exit code {proc.exitcode}) after {attempts[key]} attempt(s)"
-                )
-                outcome = Outcome(key, False, error=why, attempts=attempts[key])
-            else:
-                outcome = Outcome(key, attempts=attempts[key], **result)
-            done[key] = outcome
-            on_done(outcome)
-        if time.monotonic() - last_tick >= TICK_S and running:
-            on_tick(list(running))
-            last_tick = time.monotonic()
     return done
 
 
@@ -263,6 +303,20 @@ def _check_reachable(address: str) -> None:
     except (OSError, ValueError) as e:
         why = getattr(e, "strerror", None) or str(e) or type(e).__name__
         raise GroomfitError(f"Ray cluster at {address} cannot be reached ({why})") from None
+
+
+def _check_feasible(ray, tasks) -> None:
+    """Every task's request must fit one node of the cluster (Ray would wait
+    for such a node forever, silently)."""
+    nodes = [n.get("Resources", {}) for n in ray.nodes() if n.get("Alive")]
+    cpus = max((n.get("CPU", 0.0) for n in nodes), default=0.0)
+    gpus = max((n.get("GPU", 0.0) for n in nodes), default=0.0)
+    for t in tasks:
+        if t.cpus > cpus or t.gpus > gpus:
+            raise GroomfitError(
+                f"task {t.key} asks for {t.cpus} CPU(s) and {t.gpus:g} GPU(s); the largest node "
+                f"of the Ray cluster has {cpus:g} and {gpus:g} (--cpus-per-task, --gpus-per-task)"
+            )
 
 
 def _ray_init(address: str | None):
@@ -283,6 +337,7 @@ def _ray_init(address: str | None):
 def _run_ray(tasks, address, retries, on_start, on_done, on_tick) -> dict[str, Outcome]:
     ray = _ray_init(address)
     try:
+        _check_feasible(ray, tasks)
         remote = ray.remote(max_calls=1)(_call)  # a fresh worker process per task
         refs = {}
         for task in tasks:
@@ -297,6 +352,9 @@ def _run_ray(tasks, address, retries, on_start, on_done, on_tick) -> dict[str, O
                 task = refs[ref]
                 try:
                     outcome = Outcome(task.key, **ray.get(ref))
+                except ray.exceptions.RayTaskError as e:  # e.g. groomfit not importable there
+                    outcome = Outcome(task.key, False, traceback=str(e),
+                                      error=f"the task could not run on its worker ({one_line(e.cause)})")  # fmt: skip
                 except ray.exceptions.RayError as e:  # the worker died, every attempt
                     outcome = Outcome(task.key, False, error=f"the worker died ({one_line(e)})",
                                       attempts=retries + 1)  # fmt: skip

@@ -219,8 +219,8 @@ def run_bench(
 
     def done(o) -> None:
         if progress:
-            state = f"{o.seconds:.1f} s" if o.ok else f"failed: {o.error}"
-            print(f"  {o.key}: {state}", flush=True)
+            state = f"{o.seconds:.1f} s" if o.ok else f"failed: {o.error}\n{o.traceback}"
+            print(f"  {o.key}: {state.strip()}", flush=True)
 
     outcomes = run_tasks(tasks, engine=engine, workers=workers, address=address, on_done=done)
     failed = [o for o in outcomes if not o.ok]

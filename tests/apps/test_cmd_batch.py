@@ -42,7 +42,7 @@ def captures(capture, tmp_path_factory):
 def first_batch(captures, tmp_path_factory):
     out = tmp_path_factory.mktemp("batch") / "out"
     code = cli("batch", captures / "a", captures / "broken", "-o", out, "--engine", "local",
-               "--workers", 2, *FLAGS)  # fmt: skip
+               "--workers", 2, *SAME)  # fmt: skip
     return out, code
 
 
@@ -101,6 +101,10 @@ def test_a_killed_batch_skips_what_it_finished_and_resumes_the_rest(first_batch,
 
     ga, gc = (read_curves(out / n / "groom.data").points for n in ("a", "c"))
     assert np.array_equal(ga, gc)
+    # other settings: a finished capture is not "done earlier", and its checkpoint
+    # refuses to resume with them, as groomfit reconstruct's does
+    assert cli("batch", captures / "a", "-o", out, "--engine", "local", *SAME, "--seed", 1) == 1
+    assert "other settings" in _rows(out)["a"]["error"]
 
 
 def test_bad_input_each_give_one_line(captures, tmp_path, capsys, monkeypatch):
@@ -145,3 +149,22 @@ def test_a_local_ray_instance_runs_the_batch(captures, tmp_path):
     assert rows["a"]["status"] == rows["c"]["status"] == "done"
     assert rows["broken"]["status"] == "failed" and "camera" in rows["broken"]["error"].lower()
     assert json.loads((out / "batch.json").read_text())["engine"] == "ray"
+
+
+def test_the_progress_names_the_stage_after_the_last_one_done(tmp_path):
+    from recon.batch import current_stage
+
+    run = tmp_path / "run"
+    assert current_stage(run) == "waiting"
+    (run / "checkpoints").mkdir(parents=True)
+    assert current_stage(run) == "starting"
+    state = run / "checkpoints" / "state.json"
+    state.write_text(json.dumps({"done": ["load", "align", "geometry"], "stage": None}))
+    assert current_stage(run) == "hairstyle"
+    # a prior without a hairstyle code: that stage is never recorded
+    state.write_text(json.dumps({"done": ["load", "align", "geometry", "strands"],
+                                 "stage": "strands", "step": 40}))  # fmt: skip
+    assert current_stage(run) == "densify"
+    state.write_text(json.dumps({"done": ["load", "align", "geometry", "hairstyle"],
+                                 "stage": "strands", "step": 40}))  # fmt: skip
+    assert current_stage(run) == "strands 40"

@@ -36,6 +36,13 @@ def always_die() -> None:
     os._exit(9)
 
 
+def sleep_long(pid_file: str) -> None:
+    Path(pid_file).write_text(str(os.getpid()))
+    import time
+
+    time.sleep(120)
+
+
 def _tasks(tmp_path: Path) -> list[Task]:
     return [
         Task("a", square, (3,)),
@@ -106,3 +113,28 @@ def test_without_ray_the_ray_engine_says_what_to_install(monkeypatch):
         run_tasks([Task("a", square, (1,))], engine="ray")
     # auto without Ray: local processes
     assert run_tasks([Task("a", square, (5,))], engine="auto")[0].value[0] == 25
+
+
+def test_an_interrupted_run_leaves_no_worker_behind(tmp_path):
+    import time
+
+    pid_file = tmp_path / "pid"
+
+    def interrupt(outcome) -> None:  # as Ctrl-C would, while the sleeper runs
+        while not pid_file.exists():
+            time.sleep(0.05)
+        raise KeyboardInterrupt
+
+    t0 = time.monotonic()
+    with pytest.raises(KeyboardInterrupt):
+        run_tasks([Task("sleeper", sleep_long, (str(pid_file),)), Task("quick", square, (2,))],
+                  workers=2, on_done=interrupt)  # fmt: skip
+    assert time.monotonic() - t0 < 60
+    with pytest.raises(ProcessLookupError):
+        os.kill(int(pid_file.read_text()), 0)
+
+
+@pytest.mark.skipif(not ray_available(), reason="Ray is not installed: pip install -e '.[cluster]'")
+def test_a_request_no_ray_node_can_meet_is_one_line():
+    with pytest.raises(GroomfitError, match="asks for 64 CPU"):
+        run_tasks([Task("big", square, (1,), cpus=64)], engine="ray")
