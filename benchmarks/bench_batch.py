@@ -90,7 +90,16 @@ def _table(results: dict) -> str:
     for name, doc in results.items():
         lines.append(f"| {WORDS[name]} | {doc['seconds']:.0f} | {doc['seconds'] / seq:.2f} "
                      f"| {doc['cpus_per_task']} |")  # fmt: skip
-    lines += ["", "Per capture (the 2-local-worker batch, `OUT/batch.md`):", ""]
+    lines += [
+        "",
+        "Three captures on two workers take two rounds: the third runs alone on one core, so "
+        "the best ratio here is 2/3 unless a capture with one thread is faster than with two "
+        "(torch's second thread gains little on these fits). The Ray row against the local one "
+        "is Ray's overhead (its start, a worker per task).",
+        "",
+        "Per capture (the 2-local-worker batch, `OUT/batch.md`):",
+        "",
+    ]
     lines += (Path(results["local2"]["_folder"]) / "batch.md").read_text().splitlines()[4:]
     return "\n".join(lines) + "\n"
 
