@@ -174,6 +174,12 @@ class StepsConfig:
         "prior samples tried as the initial hairstyle code", metavar="K"))  # fmt: skip
     bank: bool = field(default=True, metadata=_help(
         "the encoded procedural-groom bank among the hairstyle candidates"))  # fmt: skip
+    # coarse to fine: scoring every candidate on every view was half of stage 2
+    screen_views: int = field(default=4, metadata=_help(
+        "views (spread over the capture) every hairstyle candidate is scored on first; "
+        "0 = score every candidate on every view", metavar="V"))  # fmt: skip
+    screen_keep: int = field(default=16, metadata=_help(
+        "the best candidates of that first pass, scored again on every view", metavar="K"))  # fmt: skip
     hairstyle_steps: int = field(default=60, metadata=_help("stage 2 steps", metavar="N"))
     strand_steps: int = field(default=80, metadata=_help(
         "stage 3 steps (x the prior's strand step scale)", metavar="N"))  # fmt: skip
@@ -185,9 +191,11 @@ class StepsConfig:
         "guides with this fraction of points outside the masks go bald (1: never)"))  # fmt: skip
 
     def validate(self) -> StepsConfig:
-        for name in ("hairstyle_steps", "strand_steps", "candidates"):
+        for name in ("hairstyle_steps", "strand_steps", "candidates", "screen_views"):
             if getattr(self, name) < 0:
                 raise GroomfitError(f"{name.replace('_', '-')} must be >= 0")
+        if self.screen_keep < 1:
+            raise GroomfitError("screen-keep must be >= 1")
         _nonnegative(self, "lr_hairstyle", "prune_outside")
         if self.lr_strands is not None:
             _nonnegative(self, "lr_strands")

@@ -12,6 +12,7 @@ The prior's own terms are added by the stages (:mod:`recon.stages`).
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from prior import GroomfitError
@@ -33,7 +34,8 @@ from recon.project import (
     visibility,
 )
 
-__all__ = ["BilinearGuides", "Objective", "candidate_score", "drift", "outside_fraction"]
+__all__ = ["BilinearGuides", "Objective", "candidate_score", "drift", "outside_fraction",
+           "spread_views"]  # fmt: skip
 
 
 class BilinearGuides:
@@ -106,6 +108,11 @@ class Objective:
         if self.index[-1] != 99:
             self.index = torch.cat([self.index, torch.tensor([99])])
 
+    def with_views(self, index) -> Objective:
+        """The same objective on the views ``index`` (a sequence of ints) alone."""
+        return Objective([self.views[i] for i in index], self.scale, self.sdf, self.cfg,
+                         self.geometry)  # fmt: skip
+
     def view_terms(self, pts: torch.Tensor, view: ViewMaps) -> dict[str, torch.Tensor]:
         """Loss terms of one view for ``pts (n, l, 3)`` in the fitting frame."""
         n, k, _ = pts.shape
@@ -115,7 +122,7 @@ class Objective:
         unocc, front = visibility(uv, z, view.head_depth)
         out_d = sample_maps(view.outside[None], uv[unocc])[:, 0] * px
         seen_uv = uv[unocc]
-        near = nearest_points(seen_uv, view.mask_pixels, h, w)
+        near = nearest_points(seen_uv, view.mask_pixels, h, w, view.mask_index)
         terms = {
             "outside": outside_loss(out_d),
             "coverage": coverage_loss(seen_uv * px, view.mask_pixels * px, nearest=near),
@@ -126,7 +133,7 @@ class Objective:
         if len(a):
             # per mask pixel, the nearest front segment: normalised by the pixels'
             # confidence (fixed), so hiding or dropping segments cannot lower it
-            near = nearest_points(0.5 * (a + b), view.mask_pixels, h, w)
+            near = nearest_points(0.5 * (a + b), view.mask_pixels, h, w, view.mask_index)
             s, wsum = orientation_loss((b - a)[near], view.pixel_field)
             terms["orientation"] = s / (wsum + 1e-6)
         else:
@@ -194,6 +201,19 @@ def candidate_score(objective: Objective, strands: torch.Tensor, present: torch.
     cfg = objective.cfg
     total, terms = objective(strands, present)
     return float(total) + (cfg.candidate_coverage_weight - cfg.coverage_weight) * terms["coverage"]
+
+
+def spread_views(cameras, k: int) -> list[int]:
+    """Indices of ``k`` of ``cameras`` whose optical axes are spread over the
+    sphere of directions (farthest-point order from the first camera): a small
+    subset that still sees the hair from every side."""
+    axes = np.stack([np.asarray(c.R, np.float64)[2] for c in cameras])
+    chosen = [0]
+    angle = np.full(len(axes), np.inf)
+    while len(chosen) < min(k, len(axes)):
+        angle = np.minimum(angle, np.arccos(np.clip(axes @ axes[chosen[-1]], -1.0, 1.0)))
+        chosen.append(int(np.argmax(angle)))
+    return sorted(chosen)
 
 
 def drift(strands: torch.Tensor, anchor: torch.Tensor) -> torch.Tensor:

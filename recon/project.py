@@ -60,6 +60,8 @@ class ViewMaps:
             seeded sample) that the strands should cover.
         head_depth: ``(H, W)`` depth of the head surface (inf where none).
         pixel_field: ``(M, 3)`` the orientation field at ``mask_pixels``.
+        mask_index: ``(M,)`` int64 flat pixel index of each of ``mask_pixels``
+            (set on construction).
     """
 
     camera: Camera
@@ -73,6 +75,8 @@ class ViewMaps:
         if self.pixel_field is None:
             px = self.mask_pixels.round().long()
             self.pixel_field = self.field[:, px[:, 1], px[:, 0]].T.contiguous()
+        # flat pixel indices of mask_pixels (nearest_points' fixed targets)
+        self.mask_index = _pixel(self.mask_pixels, *self.size)[0].cpu().numpy()
 
     @property
     def size(self) -> tuple[int, int]:
@@ -114,11 +118,18 @@ def head_depth(camera: Camera, vertices: torch.Tensor, faces: torch.Tensor) -> t
     return depth
 
 
-def _pixel(uv: torch.Tensor, height: int, width: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Nearest pixel of each ``uv (N, 2)`` and whether it lies in the image."""
+def _pixel_coords(uv: torch.Tensor, height: int, width: int):
+    """Column and row ``(N,)`` of the nearest pixel of each ``uv (N, 2)``,
+    clamped into the image, and whether it lies in the image."""
     iu, iv = uv[:, 0].round().long(), uv[:, 1].round().long()
     inside = (iu >= 0) & (iu < width) & (iv >= 0) & (iv < height)
-    return iu.clamp(0, width - 1) + width * iv.clamp(0, height - 1), inside
+    return iu.clamp(0, width - 1), iv.clamp(0, height - 1), inside
+
+
+def _pixel(uv: torch.Tensor, height: int, width: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Nearest pixel of each ``uv (N, 2)`` (flat index) and whether it lies in the image."""
+    iu, iv, inside = _pixel_coords(uv, height, width)
+    return iu + width * iv, inside
 
 
 @torch.no_grad()
@@ -153,12 +164,11 @@ def visibility(
             f"uv must be (N, 2) and depth (N,), got {tuple(uv.shape)}, {tuple(depth.shape)}"
         )
     h, w = head.shape
-    pix, inside = _pixel(uv, h, w)
+    iu, iv, inside = _pixel_coords(uv, h, w)
+    pix = iu + w * iv
     unoccluded = inside & (depth > 1e-6) & (depth <= head.reshape(-1)[pix] + head_margin)
     cw, ch = (w + cell - 1) // cell, (h + cell - 1) // cell
-    cu = uv[:, 0].round().long().clamp(0, w - 1) // cell
-    cv = uv[:, 1].round().long().clamp(0, h - 1) // cell
-    key = cu + cw * cv
+    key = iu // cell + cw * (iv // cell)
     far = torch.full((cw * ch,), float("inf"), dtype=depth.dtype, device=depth.device)
     zmin = far.scatter_reduce(0, key[unoccluded], depth[unoccluded], "amin", include_self=True)
     front = unoccluded & (depth <= zmin[key] + layer)
@@ -213,12 +223,15 @@ def sample_maps(maps: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
 
 @torch.no_grad()
 def nearest_points(
-    uv: torch.Tensor, targets: torch.Tensor, height: int, width: int
-) -> torch.Tensor:
+    uv: torch.Tensor, targets: torch.Tensor, height: int, width: int,
+    target_pixels: np.ndarray | None = None,
+) -> torch.Tensor:  # fmt: skip
     """Index of the nearest of ``uv (N, 2)`` for each of ``targets (M, 2)``,
     to pixel accuracy, through a labelled distance transform of the points'
     pixels (``O(H W)``; brute force is ``O(N M)``). Points outside the image
-    are ignored; with none inside, every index is 0.
+    are ignored; with none inside, every index is 0. ``target_pixels``: the
+    targets' flat pixel indices ``(M,)`` when known (fixed targets, such as a
+    view's mask pixels: :attr:`ViewMaps.mask_index`).
 
     Returns ``(M,)`` int64 indices into ``uv``.
     """
@@ -236,6 +249,7 @@ def nearest_points(
     img = np.where(owner >= 0, 0, 1).astype(np.uint8).reshape(height, width)
     _, labels = cv2.distanceTransformWithLabels(img, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
     seeds = owner[np.flatnonzero(owner >= 0)]  # label k is the k-th zero pixel in raster order
-    t_pix, _ = _pixel(targets, height, width)
-    lab = labels.reshape(-1)[t_pix.cpu().numpy()] - 1
+    if target_pixels is None:
+        target_pixels = _pixel(targets, height, width)[0].cpu().numpy()
+    lab = labels.reshape(-1)[target_pixels] - 1
     return torch.from_numpy(seeds[lab]).to(uv.device)

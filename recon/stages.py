@@ -25,7 +25,7 @@ import torch
 
 from prior import GroomfitError
 from recon.config import DensifyConfig, FitConfig, ObjectiveConfig
-from recon.objective import Objective, candidate_score, drift, outside_fraction
+from recon.objective import Objective, candidate_score, drift, outside_fraction, spread_views
 from recon.optimise import RunState, optimise
 from recon.project import ViewMaps
 
@@ -237,14 +237,37 @@ def hairstyle_candidates(prior, cfg: FitConfig, progress: bool = False) -> torch
 
 
 @torch.no_grad()
-def choose_hairstyle(prior, obj: Objective, codes: torch.Tensor) -> tuple[int, list[float]]:
-    """The index of the best of ``codes (K, H)`` by :func:`recon.objective.candidate_score`
-    (decoded 16 at a time) and every score."""
+def _scores(prior, obj: Objective, codes: torch.Tensor) -> list[float]:
+    """:func:`recon.objective.candidate_score` of each of ``codes (K, H)``,
+    decoded 16 at a time."""
     scores = []
     for i in range(0, len(codes), 16):
         g = prior.decode_hairstyle(codes[i : i + 16])
         for s, p in zip(g.strands, g.present, strict=True):
             scores.append(candidate_score(obj, s, p))
+    return scores
+
+
+@torch.no_grad()
+def choose_hairstyle(prior, obj: Objective, codes: torch.Tensor, screen_views: int = 0,
+                     screen_keep: int = 16) -> tuple[int, list[float]]:  # fmt: skip
+    """The index of the best of ``codes (K, H)`` by :func:`recon.objective.candidate_score`
+    and the score of each on every view.
+
+    Coarse to fine with ``screen_views``: every candidate is scored on that
+    many views spread over the capture (:func:`recon.objective.spread_views`)
+    and only the best ``screen_keep`` on every view; the others' scores are
+    ``inf``. 0 scores every candidate on every view.
+    """
+    rows = list(range(len(codes)))
+    if 0 < screen_views < len(obj.views) and screen_keep < len(codes):
+        few = obj.with_views(spread_views([v.camera for v in obj.views], screen_views))
+        rough = _scores(prior, few, codes)
+        rows = sorted(np.argsort(rough, kind="stable")[:screen_keep].tolist())
+    full = _scores(prior, obj, codes[rows])
+    scores = [float("inf")] * len(codes)
+    for r, s in zip(rows, full, strict=True):
+        scores[r] = s
     return int(np.argmin(scores)), scores
 
 
@@ -254,11 +277,14 @@ def _hairstyle_start(prior, obj: Objective, cfg: FitConfig, run: RunState) -> to
     if init is not None:
         return init["u"].to(prior.roots.device)
     codes = hairstyle_candidates(prior, cfg, progress=run.progress)
-    best, scores = choose_hairstyle(prior, obj, codes)
+    best, scores = choose_hairstyle(
+        prior, obj, codes, cfg.steps.screen_views, cfg.steps.screen_keep
+    )
     u0 = codes[best][None]
     run.ckpt.save_tensors("hairstyle_init", {"u": u0})
     run.state["hairstyle_candidates"] = {
         "tried": len(scores),
+        "scored_on_every_view": int(np.isfinite(scores).sum()),
         "best": best,
         "best_score": round(scores[best], 5),
     }

@@ -234,3 +234,34 @@ def test_stage_5b_steps_aside_where_the_line_field_cannot_be_made(tmp_path):
     assert not (tmp_path / "out" / "geometry").exists()
     with pytest.raises(GroomfitError, match="at least 3"):
         reconstruct(two, tmp_path / "geo", _tiny_config(geometry=True), progress=False)
+
+
+def test_the_screened_hairstyle_choice_scores_the_best_few_on_every_view(capture, tmp_path):
+    """Coarse to fine: every candidate on 2 spread views, the best 5 of those
+    on all 6; the winner is the full-scoring best of the 5 kept."""
+    from prior.model import GroomPrior
+    from recon.capture import load_capture
+    from recon.objective import spread_views
+
+    cap = load_capture(capture)
+    cfg = _tiny_config()
+    views = stages.load_views(cap, cfg.run.max_image_size)
+    objective = stages.objective(views, stages.orientations(views, tmp_path / "orient"),
+                                 stages.alignment(cap, tmp_path, cfg.run.seed),
+                                 GroomPrior.load().head, cfg)  # fmt: skip
+    prior = GroomPrior.load()
+    codes = prior.hairstyle_candidates(0, 20)
+    best, full = stages.choose_hairstyle(prior, objective, codes)
+    assert np.isfinite(full).all() and best == int(np.argmin(full))
+    pick, screened = stages.choose_hairstyle(prior, objective, codes, screen_views=2, screen_keep=5)
+    few = objective.with_views(spread_views([v.camera for v in objective.views], 2))
+    with torch.no_grad():
+        decoded = prior.decode_hairstyle(codes)
+        rough = [candidate_score(few, s, p) for s, p in zip(decoded.strands, decoded.present,
+                                                            strict=True)]  # fmt: skip
+    kept = set(np.argsort(rough, kind="stable")[:5].tolist())
+    assert {i for i, s in enumerate(screened) if np.isfinite(s)} == kept
+    assert all(screened[i] == pytest.approx(full[i], rel=1e-6) for i in kept)
+    assert pick == min(kept, key=lambda i: full[i])
+    # 0 views, or keeping every candidate, is the full scoring
+    assert stages.choose_hairstyle(prior, objective, codes, 0, 5) == (best, full)

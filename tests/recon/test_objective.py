@@ -27,3 +27,18 @@ def test_bilinear_guides_match_densify_upsample():
     others = torch.ones(len(x), dtype=torch.bool)
     others[used] = False
     assert x.grad[others].abs().sum() == 0
+
+
+def test_spread_views_picks_axes_far_apart():
+    import numpy as np
+
+    from recon.camera import orbit_cameras
+    from recon.objective import spread_views
+
+    cams = orbit_cameras(16, 64, seed=0)
+    pick = spread_views(cams, 4)
+    assert len(set(pick)) == 4 and 0 in pick and pick == sorted(pick)
+    axes = np.stack([np.asarray(cams[i].R)[2] for i in pick])
+    cos = np.clip(axes @ axes.T, -1, 1)[~np.eye(4, dtype=bool)]
+    assert np.degrees(np.arccos(cos)).min() > 45  # no two of them look the same way
+    assert spread_views(cams, 40) == list(range(16))
