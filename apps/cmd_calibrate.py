@@ -73,14 +73,14 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from apps.output import print_json
+    from apps.output import native_output_to_stderr, print_json
     from recon.calibrate import calibrate, parse_intrinsics
 
     if args.focal is not None and args.intrinsics is not None:
         raise GroomfitError("give --focal or --intrinsics, not both")
     intrinsics = parse_intrinsics(args.intrinsics) if args.intrinsics is not None else None
     start = time.perf_counter()
-    with warnings.catch_warnings(record=True) as caught:
+    with warnings.catch_warnings(record=True) as caught, native_output_to_stderr():
         warnings.simplefilter("always")
         result = calibrate(
             args.images,

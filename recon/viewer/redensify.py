@@ -132,8 +132,8 @@ class Redensify:
             own files (the viewer never changes them).
         """
         from prior.formats import WRITE_EXTENSIONS, write_curves
+        from prior.strands import Curves
         from recon.run_folder import MANIFEST
-        from recon.stages import curves
 
         path = Path(path).expanduser()
         if not path.is_absolute():
@@ -151,5 +151,6 @@ class Redensify:
         if self.export_frame == "head":
             points = self.align.to_template(points.reshape(-1, 3)).reshape(points.shape)
         path.parent.mkdir(parents=True, exist_ok=True)
-        write_curves(path, curves(points.astype(np.float32)))
+        n, length, _ = points.shape
+        write_curves(path, Curves(points.reshape(-1, 3).astype(np.float32), np.full(n, length)))
         return path

@@ -171,3 +171,16 @@ def test_sfm_failure_without_json_ends_with_the_error(tmp_path, capfd):
     assert lines[-1].startswith("groomfit calibrate: error: ")
     assert "more overlap" in lines[-1] and "--max-image-size" in lines[-1]
     assert sum(line.startswith("groomfit calibrate: error") for line in lines) == 1
+
+
+def test_native_writes_to_stdout_go_to_stderr_while_calibrating():
+    """What a native library writes to file descriptor 1 (OpenBLAS's race warnings
+    inside pycolmap) must not break --json: it goes to stderr inside the block."""
+    import subprocess
+    import sys
+
+    code = ("import os\nfrom apps.output import native_output_to_stderr\n"
+            "with native_output_to_stderr():\n    os.write(1, b'BLAS : native\\n')\n"
+            "print('{}')")  # fmt: skip
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert proc.stdout == "{}\n" and "BLAS : native" in proc.stderr
