@@ -82,6 +82,7 @@ def run(args) -> int:
     from apps.output import print_json
     from prior.head import cache_dir
     from recon.bench import SCENES, method_names, results_markdown, run_bench
+    from recon.executor import available_cores
     from recon.render import RenderConfig
 
     if args.list:
@@ -104,7 +105,7 @@ def run(args) -> int:
     )  # fmt: skip
     header = (
         "# Reconstruction benchmark\n\n"
-        f"`groomfit bench` on {platform.machine()}, {_cores()} cores; scenes rendered at "
+        f"`groomfit bench` on {platform.machine()}, {available_cores()} cores; scenes rendered at "
         f"{args.views} views x {args.size}², scored with `groomfit eval recon` metrics "
         "(point-wise precision/recall F1 at distance/angle thresholds, Chamfer in mm). "
         "seconds and peak RSS are the method's own process." + _spread(options)
@@ -121,12 +122,6 @@ def run(args) -> int:
     return 0
 
 
-def _cores() -> int:
-    import os
-
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-
-
 def _run_priors(args) -> int:
     from apps.output import print_json
     from prior.evaluate import hairstyle_metrics, heldout_split
@@ -139,6 +134,7 @@ def _run_priors(args) -> int:
         priors_markdown,
         run_bench,
     )
+    from recon.executor import available_cores
     from recon.render import RenderConfig
 
     options = executor_options(args)
@@ -176,7 +172,7 @@ def _run_priors(args) -> int:
             figures[scene] = path.relative_to(output.parent).as_posix()
     header = (
         "# Comparing priors\n\n"
-        f"`groomfit bench --priors {' '.join(args.priors)}` on {platform.machine()}, {_cores()} "
+        f"`groomfit bench --priors {' '.join(args.priors)}` on {platform.machine()}, {available_cores()} "
         f"cores; the full reconstruction (fast preset) with each prior on the benchmark scenes "
         f"({args.views} views x {args.size}², see RESULTS.md), scored against the truth. "
         "'messiness vs GT' is paper Eq. 8 of the dense groom minus the truth's (20K strands each; "

@@ -7,7 +7,7 @@ decodes the codes once and densifies them again with other wisps,
 stickiness and noise (stage 4, as ``groomfit densify CODES`` does; seconds).
 Stages 5 and 5b, the dense fit to the photos and the growth through the line
 field, are not rerun: an edited groom is the fitted guides densified, and
-:attr:`Redensify.note` says so where the user edits it.
+:data:`NOTE` says so where the user edits it.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import numpy as np
 
 from prior import GroomfitError
 
-__all__ = ["Redensify", "RefineSettings"]
+__all__ = ["NOTE", "Redensify", "RefineSettings"]
 
 NOTE = ("Re-densified from the fitted guides (stage 4); the dense fit and the growth "
         "through the line field (stages 5, 5b) are not rerun.")  # fmt: skip
@@ -53,7 +53,6 @@ class Redensify:
     densify: object
     align: object
     export_frame: str = "capture"
-    note: str = NOTE
     _guides: tuple | None = field(default=None, repr=False)
 
     @classmethod

@@ -326,11 +326,11 @@ class Viewer:
         return self.scene.refine.export(self.scene.groom, path)
 
     def _refine_gui(self) -> None:
-        from recon.viewer.redensify import RefineSettings
+        from recon.viewer.redensify import NOTE, RefineSettings
 
         gui, start = self.server.gui, self.scene.refine.settings
         with gui.add_folder("Refine"):
-            gui.add_markdown(self.scene.refine.note)
+            gui.add_markdown(NOTE)
             wisps = gui.add_slider("Wisps", min=0, max=max(1000, start.wisps), step=10,
                                    initial_value=start.wisps)  # fmt: skip
             stick = gui.add_slider("Stickiness", min=0.0, max=max(1.0, start.stickiness),
