@@ -13,9 +13,9 @@ def add_parser(sub) -> None:
     p = sub.add_parser(
         "dataset",
         help="generate the synthetic training set (train/test split by seed)",
-        description="Generate guide-level grooms of every recipe category into DIR "
-        "(format: prior/synth/dataset.py). Interrupted runs resume: finished "
-        "category files are kept and skipped.",
+        description="Generate guide-level grooms of every recipe category, and of the "
+        "`mixed` category, into DIR (format: prior/synth/dataset.py). Interrupted runs "
+        "resume: finished category files are kept and skipped.",
     )
     p.add_argument("-o", "--output", type=Path, required=True, help="dataset folder")
     p.add_argument(
@@ -29,6 +29,16 @@ def add_parser(sub) -> None:
     )
     p.add_argument(
         "--extra-roots", type=int, default=0, help="also store N random-root strands per groom"
+    )
+    p.add_argument(
+        "--mixed",
+        type=int,
+        default=1500,
+        help="training grooms of the `mixed` category (recipes combined across the scalp, "
+        "with real-hair variation; default 1500, 0 = none)",
+    )
+    p.add_argument(
+        "--mixed-test", type=int, default=100, help="held-out `mixed` grooms (default 100)"
     )
     p.add_argument("--category", action="append", help="only these categories (repeatable)")
     p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="processes")
@@ -46,21 +56,29 @@ def run(args) -> int:
         raise GroomfitError(
             "--per-category must be >= 1, --test-per-category and --extra-roots >= 0"
         )
-    cats = args.category or list(RECIPES)
-    total = (args.per_category + args.test_per_category) * len(cats)
+    if args.mixed < 0 or args.mixed_test < 0:
+        raise GroomfitError("--mixed and --mixed-test must be >= 0")
+    cats = [c for c in args.category or list(RECIPES) if c != "mixed"]
+    counts = {}
+    if args.mixed and (args.category is None or "mixed" in args.category):
+        counts["mixed"] = (args.mixed, args.mixed_test)
+    total = (args.per_category + args.test_per_category) * len(cats) + sum(
+        map(sum, counts.values())
+    )
     bar = tqdm(total=total, desc="dataset", unit="groom", file=sys.stderr)
     manifest = build_dataset(
         args.output,
         per_category=args.per_category,
         test_per_category=args.test_per_category,
         extra_roots=args.extra_roots,
-        categories=args.category,
+        categories=cats,
         workers=max(1, args.workers),
         progress=bar.update,
+        counts=counts,
     )
     bar.close()
     if args.json:
         print_json(manifest)
     else:
-        print(f"wrote {args.output}: {len(cats)} categories, {total} grooms")
+        print(f"wrote {args.output}: {len(manifest['categories'])} categories, {total} grooms")
     return 0

@@ -49,6 +49,8 @@ def add_parser(sub) -> None:
         "--units", default="m", choices=["m", "cm", "mm"], help="units of the written file"
     )
     p.add_argument("--seeds", type=int, default=4, help="with --stats: seeds per category")
+    p.add_argument("--of", action="append", metavar="CATEGORY",
+                   help="with --stats or --contact-sheet: only these categories (repeatable)")  # fmt: skip
     p.add_argument(
         "--compare", type=Path, action="append", default=[], metavar="GROOM",
         help="with --stats: add the statistics of this groom file (repeatable)",
@@ -84,23 +86,29 @@ def _params(items: list[str]) -> dict[str, float]:
 
 def run(args) -> int:
     from apps.output import print_json
-    from prior.synth import RECIPES
+    from prior.synth import CATEGORIES, recipe
 
+    for name in args.of or ():
+        recipe(name)  # an unknown name fails here, in one line
+    chosen = args.of or list(CATEGORIES)
     if args.list:
         if args.json:
             print_json(
-                {n: {"description": r.description, "params": r.params} for n, r in RECIPES.items()}
+                {
+                    n: {"description": r.description, "params": r.params}
+                    for n, r in CATEGORIES.items()
+                }
             )
             return 0
-        for name, r in RECIPES.items():
+        for name, r in CATEGORIES.items():
             ranges = ", ".join(f"{k} {lo:g}..{hi:g}" for k, (lo, hi) in r.params.items())
             print(f"{name}\t{r.description}\t{ranges}")
         return 0
     if args.contact_sheet:
         from prior.synth.report import contact_sheet
 
-        bar = tqdm(total=len(RECIPES), desc="contact sheet", unit="category", file=sys.stderr)
-        img = contact_sheet(seed=args.seed, progress=lambda _: bar.update())
+        bar = tqdm(total=len(chosen), desc="contact sheet", unit="category", file=sys.stderr)
+        img = contact_sheet(chosen, seed=args.seed, progress=lambda _: bar.update())
         bar.close()
         args.contact_sheet.parent.mkdir(parents=True, exist_ok=True)
         if not cv2.imwrite(str(args.contact_sheet), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
@@ -111,8 +119,9 @@ def run(args) -> int:
         from prior.synth.report import category_statistics, file_statistics, statistics_markdown
 
         real = {path.name: file_statistics(path) for path in args.compare}
-        bar = tqdm(total=len(RECIPES), desc="statistics", unit="category", file=sys.stderr)
-        stats = category_statistics(seeds=range(args.seeds), progress=lambda _: bar.update())
+        bar = tqdm(total=len(chosen), desc="statistics", unit="category", file=sys.stderr)
+        stats = category_statistics(seeds=range(args.seeds), progress=lambda _: bar.update(),
+                                    categories=chosen)  # fmt: skip
         bar.close()
         if args.json:
             print_json({"categories": stats, "compare": real})

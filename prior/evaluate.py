@@ -13,7 +13,7 @@ from prior.latent_maps import MapData, map_data_from_split, scalp_mask
 from prior.model import GroomPrior
 from prior.strand_vae import StrandVAE
 from prior.synth import RECIPES
-from prior.synth.dataset import SplitData, load_split, split_seeds
+from prior.synth.dataset import SplitData, load_split, split_seeds, subset_split
 
 BALD_THRESHOLD = 0.8  # baldness IoU threshold (paper Sec. 4.2)
 
@@ -106,7 +106,20 @@ def evaluate_hairstyle_vae(
 
 @torch.no_grad()
 def prior_metrics(prior: GroomPrior, split: SplitData) -> dict[str, float]:
-    """Strand-VAE and hairstyle-VAE metrics on a held-out split."""
+    """Strand-VAE and hairstyle-VAE metrics on a held-out split: on its recipe
+    grooms, and (keys ``mixed_...``) on its ``mixed`` grooms where it has any."""
+    mixed = split.category == "mixed"
+    if mixed.all():
+        return {f"mixed_{k}": v for k, v in _prior_metrics(prior, split).items()}
+    out = _prior_metrics(prior, subset_split(split, ~mixed))
+    if mixed.any():
+        out |= {
+            f"mixed_{k}": v for k, v in _prior_metrics(prior, subset_split(split, mixed)).items()
+        }
+    return out
+
+
+def _prior_metrics(prior: GroomPrior, split: SplitData) -> dict[str, float]:
     out = strand_vae_metrics(
         prior, [split.strands[i][split.present[i]] for i in range(len(split.strands))]
     )

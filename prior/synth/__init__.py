@@ -1,7 +1,9 @@
 """Procedural synthetic grooms: the training-data generator for the prior.
 
 ``generate(category, seed, roots=...)`` grows a groom of one of the
-:data:`RECIPES` categories. The same (category, params, seed) always gives the
+:data:`CATEGORIES`: the :data:`RECIPES` (one clean hairstyle family each) and
+``mixed`` (recipes combined across the scalp with real-hair variation,
+:mod:`prior.synth.mixed`). The same (category, params, seed) always gives the
 same strands, for any root set:
 
 * ``"guide"`` -- one strand per non-bald texel of the 24 x 32 scalp map,
@@ -24,9 +26,12 @@ from prior import GroomfitError
 from prior.head import DENSE_RES, GUIDE_RES, TemplateHead, template_head
 from prior.strands import Strands
 from prior.synth.engine import Roots, Style, grow
+from prior.synth.mixed import MIXED, Mixed
 from prior.synth.recipes import RECIPES, Recipe
 
-__all__ = ["RECIPES", "SynthGroom", "generate", "recipe", "style_for"]
+__all__ = ["CATEGORIES", "RECIPES", "SynthGroom", "generate", "recipe", "style_for"]
+
+CATEGORIES: dict[str, Recipe] = {**RECIPES, MIXED.name: MIXED}
 
 
 @dataclass
@@ -51,16 +56,16 @@ class SynthGroom:
 
 
 def recipe(category: str) -> Recipe:
-    if category not in RECIPES:
+    if category not in CATEGORIES:
         raise GroomfitError(
-            f"unknown category {category!r}; `groomfit synth --list` shows the {len(RECIPES)} categories"
+            f"unknown category {category!r}; `groomfit synth --list` shows the {len(CATEGORIES)} categories"
         )
-    return RECIPES[category]
+    return CATEGORIES[category]
 
 
 def style_for(category: str, seed: int, params: dict[str, float] | None = None):
     """The full parameter dict (sampled from ``seed``, overridden by ``params``)
-    and the :class:`Style` of a category."""
+    and the :class:`Style` of a category (a :class:`Mixed` for ``mixed``)."""
     rec = recipe(category)
     full = rec.sample(seed)
     for k, v in (params or {}).items():
@@ -80,13 +85,13 @@ def _grid_roots(head: TemplateHead, res) -> tuple[Roots, np.ndarray]:
     ), np.argwhere(scalp.mask)
 
 
-def _bald(style: Style, roots: Roots) -> np.ndarray:
+def _bald(style: Style | Mixed, roots: Roots) -> np.ndarray:
     if style.bald is None:
         return np.zeros(len(roots), dtype=bool)
     return np.asarray(style.bald(roots), dtype=bool)
 
 
-def _random_roots(head: TemplateHead, style: Style, count: int, seed: int) -> Roots:
+def _random_roots(head: TemplateHead, style: Style | Mixed, count: int, seed: int) -> Roots:
     rng = np.random.default_rng([seed, 211])
     found: list[Roots] = []
     have, tries = 0, 0
@@ -116,10 +121,10 @@ def generate(
     """Grow a synthetic groom.
 
     Args:
-        category: a key of :data:`RECIPES`.
+        category: a key of :data:`CATEGORIES`.
         seed: selects the parameters (unless given) and every random detail.
         roots: ``"guide"``, ``"dense"`` or a number of random roots.
-        params: parameter overrides (names from ``RECIPES[category].params``).
+        params: parameter overrides (names from ``CATEGORIES[category].params``).
         head: the template head (default: the shared one).
     """
     head = head or template_head()
@@ -139,7 +144,7 @@ def generate(
         r = _random_roots(head, style, int(roots), seed)
     else:
         raise GroomfitError(f"roots must be 'guide', 'dense' or a positive number, not {roots!r}")
-    pts = grow(style, r, head, seed)
+    pts = style.grow(r, head) if isinstance(style, Mixed) else grow(style, r, head, seed)
     strands = Strands(
         torch.from_numpy(pts.astype(np.float32)), torch.from_numpy(r.uv.astype(np.float32))
     )

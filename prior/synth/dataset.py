@@ -9,7 +9,11 @@ Layout of a dataset folder::
 Splits are by seed: the training grooms of a category use seeds
 ``0 .. per_category - 1``; the held-out test grooms use seeds
 ``TEST_SEED_BASE + i``. Benchmarks draw scenes from ``BENCH_SEED_BASE + i``,
-outside both.
+outside both. Training runs pick their checkpoints on a validation split
+carved from train (:func:`split_validation`: every 20th training seed), so
+the test split stays unseen until ``groomfit eval prior``. A category may
+have its own counts (``counts``; the ``mixed`` category has many more grooms
+than a recipe, since it spans far more arrangements).
 
 Each ``.npz`` holds G grooms of one category (T = the 320 scalp texels of
 the 24 x 32 guide map, in row-major order, as ``prior.head`` gives them):
@@ -49,12 +53,13 @@ import numpy as np
 
 from prior import GroomfitError
 from prior.head import GUIDE_RES, template_head
-from prior.synth import RECIPES, generate
+from prior.synth import CATEGORIES, generate
 
 FORMAT = "groomfit-synth-dataset"
 VERSION = 1
 TEST_SEED_BASE = 1_000_000
 BENCH_SEED_BASE = 2_000_000
+VALIDATION_EVERY = 20  # every 20th training seed is the validation split
 
 
 def split_seeds(split: str, count: int) -> list[int]:
@@ -104,7 +109,7 @@ def groom_arrays(args) -> dict[str, np.ndarray]:
     disp[rows] = quantise_displacements(pts)
     present[rows] = True
     out = {
-        "params": np.array([g.params[k] for k in RECIPES[category].params], dtype=np.float32),
+        "params": np.array([g.params[k] for k in CATEGORIES[category].params], dtype=np.float32),
         "present": present,
         "displacements": disp,
         "baldness": g.baldness.astype(np.uint8),
@@ -125,23 +130,32 @@ def build_dataset(
     categories: list[str] | None = None,
     workers: int = 1,
     progress: Callable[[int], None] | None = None,
+    counts: dict[str, tuple[int, int]] | None = None,
 ) -> dict:
     """Generate the dataset into ``out_dir``; returns the manifest.
 
-    Files are written one category at a time (atomically), so an interrupted
-    run keeps what it finished; re-running skips categories whose file exists.
+    ``counts`` maps a category to its own (train, test) counts instead of
+    (``per_category``, ``test_per_category``). Files are written one category
+    at a time (atomically), so an interrupted run keeps what it finished;
+    re-running skips categories whose file exists.
     """
     out = Path(out_dir)
-    categories = list(categories or RECIPES)
-    for c in categories:
-        if c not in RECIPES:
+    categories = list(CATEGORIES if categories is None else categories)
+    counts = dict(counts or {})
+    for c in [*categories, *counts]:
+        if c not in CATEGORIES:
             raise GroomfitError(f"unknown category {c!r}")
+    for c in counts:
+        if c not in categories:
+            categories.append(c)
+    per = {c: counts.get(c, (per_category, test_per_category)) for c in categories}
     texels = np.argwhere(template_head().scalp(GUIDE_RES).mask).astype(np.int16)
     manifest = {
         "format": FORMAT,
         "version": VERSION,
         "categories": categories,
         "splits": {"train": per_category, "test": test_per_category},
+        "counts": {c: {"train": tr, "test": te} for c, (tr, te) in per.items()},
         "seed_bases": {"train": 0, "test": TEST_SEED_BASE},
         "texels": len(texels),
         "extra_roots": extra_roots,
@@ -149,9 +163,10 @@ def build_dataset(
     }
     pool = ProcessPoolExecutor(workers) if workers > 1 else None
     try:
-        for split, count in (("train", per_category), ("test", test_per_category)):
+        for k, split in enumerate(("train", "test")):
             (out / split).mkdir(parents=True, exist_ok=True)
             for c in categories:
+                count = per[c][k]
                 path = out / split / f"{c}.npz"
                 if path.exists() or count == 0:
                     if progress:
@@ -162,7 +177,7 @@ def build_dataset(
                 results = list(pool.map(groom_arrays, jobs) if pool else map(groom_arrays, jobs))
                 arrays = {k: np.stack([r[k] for r in results]) for k in results[0]}
                 arrays["seeds"] = np.array(seeds, dtype=np.int64)
-                arrays["param_names"] = np.array(list(RECIPES[c].params))
+                arrays["param_names"] = np.array(list(CATEGORIES[c].params))
                 arrays["texels"] = texels
                 tmp = path.with_suffix(".tmp.npz")
                 np.savez(tmp, **arrays)
@@ -190,6 +205,28 @@ class SplitData:
     texels: np.ndarray
 
 
+def subset_split(d: SplitData, keep: np.ndarray) -> SplitData:
+    """The grooms of ``d`` where ``keep (G,)`` is True (or at the indices ``keep``)."""
+    return SplitData(d.strands[keep], d.present[keep], d.baldness[keep], d.category[keep],
+                     d.seeds[keep], d.texels)  # fmt: skip
+
+
+def split_validation(d: SplitData, every: int = VALIDATION_EVERY) -> tuple[SplitData, SplitData]:
+    """(train, validation) of a training split: the grooms whose seed is
+    ``every - 1`` modulo ``every`` (1 in 20 by default) are the validation
+    grooms, in every category. A split with no such seed (a small one) gives
+    the last groom of each category that has two or more; one with a single
+    groom per category validates on its training grooms."""
+    val = d.seeds % every == every - 1
+    if not val.any():
+        last = np.r_[d.category[1:] != d.category[:-1], True]
+        first = np.r_[True, d.category[1:] != d.category[:-1]]
+        val = last & ~first
+        if not val.any():
+            return d, d
+    return subset_split(d, ~val), subset_split(d, val)
+
+
 def read_manifest(folder: str | os.PathLike) -> dict:
     path = Path(folder) / "manifest.json"
     try:
@@ -210,7 +247,10 @@ def load_split(folder: str | os.PathLike, split: str = "train") -> SplitData:
     manifest = read_manifest(folder)
     scalp = template_head().scalp(GUIDE_RES)
     parts = []
+    counts = manifest.get("counts", {})
     for c in manifest["categories"]:
+        if counts.get(c, {}).get(split, 1) == 0:
+            continue  # this category has no grooms in the split
         path = Path(folder) / split / f"{c}.npz"
         if not path.exists():
             raise GroomfitError(f"{path}: missing; re-run `groomfit dataset` to finish the dataset")
@@ -223,6 +263,8 @@ def load_split(folder: str | os.PathLike, split: str = "train") -> SplitData:
             parts.append(
                 (strands, present, z["baldness"], np.full(len(z["seeds"]), c), z["seeds"], texels)
             )
+    if not parts:
+        raise GroomfitError(f"{folder}: the {split} split has no grooms")
     return SplitData(
         strands=np.concatenate([p[0] for p in parts]),
         present=np.concatenate([p[1] for p in parts]),

@@ -119,7 +119,7 @@ def _tangent(v: np.ndarray, n: np.ndarray, fallback: np.ndarray = DOWN) -> np.nd
     return _normalize(t)
 
 
-class _Collider:
+class Collider:
     """Pushes points out of the head to a clearance, using the head SDF."""
 
     def __init__(self, head: TemplateHead) -> None:
@@ -167,7 +167,7 @@ def grow_centrelines(
         radial0 = _normalize(roots.positions - np.asarray(style.radial_centre))
         direction = _normalize(direction + radial0)
     clearance = style.clearance + style.volume * _root_height(roots)
-    collider = _Collider(head)
+    collider = Collider(head)
 
     ds = length / (steps - 1)
     p = roots.positions.astype(np.float64) + ROOT_OFFSET * n
@@ -347,7 +347,7 @@ def add_detail(
             offset += (style.frizz * wild * frac**1.5 * wave)[..., None] * dirs * 0.7
     y = x + offset
     clearance = np.minimum(style.clearance, 0.5 * s).reshape(-1)
-    collider = _Collider(head)
+    collider = Collider(head)
     y = y.reshape(-1, 3)
     for _ in range(2):  # a second pass catches points pushed into a neighbouring fold
         y = collider.push(y, clearance)

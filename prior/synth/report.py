@@ -10,7 +10,7 @@ import numpy as np
 from prior.groom_stats import curl_radii, messiness, strand_lengths
 from prior.head import GUIDE_RES, TemplateHead, template_head
 from prior.preview import render_groom
-from prior.synth import RECIPES, generate
+from prior.synth import CATEGORIES, generate
 
 GUIDE_DENSITY = 320  # messiness is compared at guide density (about one strand per 24x32 texel)
 
@@ -25,7 +25,7 @@ def contact_sheet(
     """An RGB image: one row per category, front / side / back previews."""
     head = template_head()
     rows = []
-    for name in categories or RECIPES:
+    for name in categories or CATEGORIES:
         groom = generate(name, seed, roots=roots, head=head)
         pts = groom.strands.points.numpy()
         row = np.concatenate(
@@ -77,8 +77,10 @@ def category_statistics(
     roots: int = 2000,
     head: TemplateHead | None = None,
     progress: Callable[[str], None] | None = None,
+    categories: Iterable[str] | None = None,
 ) -> dict[str, dict[str, list[float]]]:
-    """Per category, per statistic, the values over ``seeds``.
+    """Per category (default: all, ``mixed`` included), per statistic, the
+    values over ``seeds``.
 
     Statistics: ``length_median_cm``, ``length_max_cm``, ``curl_radius_mm``
     (on ``roots`` random roots), ``messiness_mm`` (guide roots) and
@@ -87,7 +89,7 @@ def category_statistics(
     head = head or template_head()
     scalp = head.scalp(GUIDE_RES).mask
     out: dict[str, dict[str, list[float]]] = {}
-    for name in RECIPES:
+    for name in categories or CATEGORIES:
         stats: dict[str, list[float]] = {}
         for seed in seeds:
             dense = generate(name, seed, roots=roots, head=head)

@@ -15,3 +15,14 @@ def test_cli_dataset(tmp_path, capsys):
     assert manifest["categories"] == ["buzz"] and manifest["splits"] == {"train": 1, "test": 0}
     assert list(load_split(out, "train").category) == ["buzz"]
     assert cli("dataset", "-o", tmp_path / "e", "--per-category", 0) == 2
+
+
+def test_cli_dataset_mixed_counts(tmp_path, capsys):
+    out = tmp_path / "m"
+    assert cli("dataset", "-o", out, "--per-category", 1, "--test-per-category", 0,
+               "--category", "bob", "--category", "mixed", "--mixed", 2, "--mixed-test", 1,
+               "--workers", 1, "--json") == 0  # fmt: skip
+    manifest = json.loads(capsys.readouterr().out)
+    assert manifest["counts"]["mixed"] == {"train": 2, "test": 1}
+    assert list(load_split(out, "train").category) == ["bob", "mixed", "mixed"]
+    assert cli("dataset", "-o", tmp_path / "n", "--mixed", -1) == 2

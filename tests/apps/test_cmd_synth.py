@@ -5,7 +5,7 @@ import json
 import numpy as np
 
 from prior.formats import read_curves
-from prior.synth import RECIPES, generate
+from prior.synth import CATEGORIES, generate
 from tests.apps.conftest import cli
 from tests.conftest import run_cli
 
@@ -13,7 +13,7 @@ from tests.conftest import run_cli
 def test_list_names_first(capsys):
     assert cli("synth", "--list") == 0
     lines = capsys.readouterr().out.strip().splitlines()
-    assert [ln.split("\t")[0] for ln in lines] == list(RECIPES)
+    assert [ln.split("\t")[0] for ln in lines] == list(CATEGORIES)
 
 
 def test_same_seed_gives_byte_identical_files(tmp_path):
@@ -52,3 +52,12 @@ def test_bad_input_exits_2(tmp_path, capsys):
         assert cli(*argv) == 2, argv
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and "error" in err
+
+
+def test_stats_of_one_category(capsys):
+    assert cli("synth", "--stats", "--of", "mixed", "--seeds", 1, "--json") == 0
+    out = json.loads(capsys.readouterr().out)
+    assert list(out["categories"]) == ["mixed"]
+    assert out["categories"]["mixed"]["length_median_cm"][0] > 0
+    assert cli("synth", "--stats", "--of", "beehive") == 2
+    assert "unknown category 'beehive'" in capsys.readouterr().err

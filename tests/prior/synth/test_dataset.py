@@ -69,3 +69,44 @@ def test_dataset_errors(tmp_path):
         read_manifest(tmp_path)
     with pytest.raises(GroomfitError, match="unknown category"):
         build_dataset(tmp_path / "x", per_category=1, categories=["beehive"])
+
+
+def test_categories_may_have_their_own_counts_and_mixed_grooms_load(tmp_path):
+    out = tmp_path / "ds"
+    m = build_dataset(out, per_category=1, test_per_category=0, categories=["bob"],
+                      counts={"mixed": (3, 1)})  # fmt: skip
+    assert m["categories"] == ["bob", "mixed"]
+    assert m["counts"] == {"bob": {"train": 1, "test": 0}, "mixed": {"train": 3, "test": 1}}
+    train = load_split(out, "train")
+    assert list(train.category) == ["bob", "mixed", "mixed", "mixed"]
+    assert list(load_split(out, "test").seeds) == [TEST_SEED_BASE]
+    with np.load(out / "train" / "mixed.npz") as z:
+        assert "length_scale" in list(z["param_names"])
+    with pytest.raises(GroomfitError, match="unknown category"):
+        build_dataset(tmp_path / "y", per_category=1, counts={"beehive": (1, 0)})
+
+
+def test_validation_is_every_twentieth_training_seed_of_every_category():
+    from prior.synth.dataset import SplitData, split_validation
+
+    def split(cats, seeds):
+        n = len(seeds)
+        return SplitData(np.zeros((n, 2, 100, 3)), np.ones((n, 2), bool), np.zeros((n, 24, 32)),
+                         np.array(cats), np.array(seeds), np.zeros((2, 2)))  # fmt: skip
+
+    cats = ["bob"] * 40 + ["mixed"] * 60
+    seeds = list(range(40)) + list(range(60))
+    fit, val = split_validation(split(cats, seeds))
+    assert list(val.seeds) == [19, 39, 19, 39, 59] and len(fit.seeds) == 95
+    assert not set(zip(fit.category, fit.seeds, strict=True)) & set(
+        zip(val.category, val.seeds, strict=True)
+    )
+    # a small split (no 20th seed) validates on each category's last groom
+    fit, val = split_validation(split(["bob"] * 3 + ["lob"] * 2, [0, 1, 2, 0, 1]))
+    assert (
+        list(zip(val.category, val.seeds, strict=True)) == [("bob", 2), ("lob", 1)]
+        and len(fit.seeds) == 3
+    )
+    # one groom per category: nothing to hold out
+    fit, val = split_validation(split(["bob", "lob"], [0, 0]))
+    assert len(fit.seeds) == len(val.seeds) == 2
