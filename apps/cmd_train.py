@@ -93,6 +93,12 @@ def add_parser(sub) -> None:
         type=float,
         help="strand-VAE: weight of the position loss (0 = paper loss)",
     )
+    p.add_argument(
+        "--no-augment",
+        action="store_true",
+        help="strand-VAE: train on the strands as they are, without the random bends, "
+        "scalings and curls of prior/strand_augment.py",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, help="torch CPU threads")
     p.add_argument(
@@ -125,6 +131,7 @@ def run(args) -> int:
     if args.decay_at and args.patience is not None:
         raise GroomfitError("--patience is for the plateau schedule; drop it with --decay-at")
     if args.network == "strand-vae":
+        from prior.strand_augment import AugmentConfig
         from prior.strand_vae import StrandVAEConfig
         from prior.train.strand_vae import train_strand_vae
 
@@ -135,9 +142,10 @@ def run(args) -> int:
             cfg.position_weight = args.position_weight
         if args.local_weight is not None:
             cfg.local_weight = args.local_weight
-        model, state = train_strand_vae(
-            args.data, args.output, cfg, loop, batch=args.batch or 2048, resume=args.resume
-        )
+        augment = None if args.no_augment else AugmentConfig()
+        model, state = train_strand_vae(args.data, args.output, cfg, loop,
+                                        batch=args.batch or 2048, resume=args.resume,
+                                        augment=augment)  # fmt: skip
     else:
         from prior.hairstyle_vae import HairstyleVAEConfig
         from prior.train.hairstyle_vae import train_hairstyle_vae
@@ -198,16 +206,18 @@ def _run_freq_pca(args) -> int:
 
 def _run_upsampler(args) -> int:
     from prior.evaluate import upsampler_penetration
-    from prior.synth import RECIPES
+    from prior.synth import CATEGORIES
     from prior.train.loop import LoopConfig, distributed
     from prior.train.upsampler import UpsamplerLossConfig, export_upsampler, train_upsampler
     from prior.upsampler import UpsamplerConfig
 
     if args.data is not None:
         raise GroomfitError("the upsampler makes its own training pairs; drop --data")
-    unknown = sorted(set(args.categories or []) - set(RECIPES))
+    unknown = sorted(set(args.categories or []) - set(CATEGORIES))
     if unknown:
-        raise GroomfitError(f"unknown categories {', '.join(unknown)}; known: {', '.join(RECIPES)}")
+        raise GroomfitError(
+            f"unknown categories {', '.join(unknown)}; known: {', '.join(CATEGORIES)}"
+        )
     if args.grooms_per_category < 1 or min(args.crop) < 8:
         raise GroomfitError("--grooms-per-category must be >= 1 and --crop at least 8 8")
     cfg = UpsamplerConfig()

@@ -1,6 +1,6 @@
 """16 random grooms from the shipped prior: a contact sheet and a penetration check.
 
-    python benchmarks/prior_samples.py
+    python benchmarks/prior_samples.py [--weights DIR] [-o IMAGE]
 
 Writes docs/prior_samples.png (seeds 0-15, front and back views of the guide
 strands as `groomfit sample --seed N` writes them: decoded, then bent out of
@@ -11,6 +11,7 @@ ray-cast inside test, independent of the SDF the correction uses).
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 
@@ -24,8 +25,9 @@ from prior.preview import render_groom
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 
 
-def main() -> dict:
-    prior = GroomPrior.load()
+def main(weights: str | None = None, image: Path = DOCS / "prior_samples.png") -> dict:
+    """Sample, write the contact sheet to ``image`` and return the penetration shares."""
+    prior = GroomPrior.load(weights)
     head = prior.head
     tiles, inside, inside_decoded, bent, total = [], 0, 0, 0, 0
     with torch.no_grad():
@@ -53,10 +55,8 @@ def main() -> dict:
             )
             tiles.append(pair)
     rows = [np.concatenate(tiles[i : i + 4], 1) for i in range(0, 16, 4)]
-    DOCS.mkdir(exist_ok=True)
-    cv2.imwrite(
-        str(DOCS / "prior_samples.png"), cv2.cvtColor(np.concatenate(rows, 0), cv2.COLOR_RGB2BGR)
-    )
+    Path(image).parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(image), cv2.cvtColor(np.concatenate(rows, 0), cv2.COLOR_RGB2BGR))
     result = {
         "samples": 16,
         "vertices": total,
@@ -69,4 +69,9 @@ def main() -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--weights", help="a folder of prior weights (default: the shipped ones)")
+    ap.add_argument("-o", "--output", type=Path, default=DOCS / "prior_samples.png",
+                    help="contact sheet to write (default docs/prior_samples.png)")  # fmt: skip
+    args = ap.parse_args()
+    main(args.weights, args.output)

@@ -39,7 +39,10 @@ def export_run(
         "network": network,
         "config": model.cfg.to_dict(),
         "metrics": metrics,
-        "data": {k: data[k] for k in ("format", "version", "categories", "splits")},
+        "data": {
+            k: data[k] for k in ("format", "version", "categories", "splits", "counts") if k in data
+        },  # fmt: skip
+        "metrics_split": state.get("metrics_split", "test"),
         "steps": int(state["step"]),
         "minutes": round(state["seconds"] / 60, 1),
     }

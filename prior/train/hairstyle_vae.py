@@ -1,5 +1,6 @@
 """Training the hairstyle-VAE on latent-maps made by a frozen strand-VAE
-(``groomfit train hairstyle-vae``), with horizontal-mirror augmentation."""
+(``groomfit train hairstyle-vae``), with horizontal-mirror augmentation;
+checkpoints are picked on a validation split carved from train."""
 
 from __future__ import annotations
 
@@ -12,13 +13,15 @@ from prior.evaluate import evaluate_hairstyle_vae
 from prior.hairstyle_vae import HairstyleVAE, HairstyleVAEConfig, hairstyle_vae_loss
 from prior.latent_maps import MapData, map_data_from_split, scalp_mask
 from prior.strand_vae import StrandVAE
-from prior.synth.dataset import load_split, read_manifest
+from prior.synth.dataset import SplitData, load_split, read_manifest, split_validation
 from prior.train.loop import BatchSchedule, LoopConfig, distributed, load_best, run_loop, step_seed
 from prior.weights import load_strand_vae
 
 
-def map_data(folder, split: str, strand_vae: StrandVAE, mirror: bool) -> MapData:
-    return map_data_from_split(load_split(folder, split), strand_vae, mirror)
+def map_data(source, split: str, strand_vae: StrandVAE, mirror: bool) -> MapData:
+    """Latent maps of a dataset folder's split (or of loaded grooms)."""
+    d = source if isinstance(source, SplitData) else load_split(source, split)
+    return map_data_from_split(d, strand_vae, mirror)
 
 
 def train_hairstyle_vae(
@@ -35,8 +38,9 @@ def train_hairstyle_vae(
     rank, world = distributed()
     torch.manual_seed(loop.seed)
     strand_vae = load_strand_vae(strand_vae_weights)
-    train = map_data(data_dir, "train", strand_vae, mirror=True)
-    test = map_data(data_dir, "test", strand_vae, mirror=False)
+    fit, held = split_validation(load_split(data_dir, "train"))
+    train = map_data(fit, "train", strand_vae, mirror=True)
+    val = map_data(held, "train", strand_vae, mirror=False)
     scalp = scalp_mask()
     model = HairstyleVAE(cfg)
     hair = (train.maps.abs().sum(1) > 0).flatten()
@@ -53,7 +57,7 @@ def train_hairstyle_vae(
         return hairstyle_vae_loss(cfg, model, m_hat, b_hat, lm, bald, scalp, mu, logvar)
 
     def evaluate(m) -> dict[str, float]:
-        r = evaluate_hairstyle_vae(model, strand_vae, test)
+        r = evaluate_hairstyle_vae(model, strand_vae, val)
         return {"val": r["pos_err_mm"], **r}
 
     config = {"model": asdict(cfg), "loop": asdict(loop), "batch": batch, "data": manifest,
@@ -62,6 +66,7 @@ def train_hairstyle_vae(
                      plot_keys=("total", "latent_map", "baldness", "val"))  # fmt: skip
     load_best(model, Path(out_dir))
     fit_code_distribution(model, train)
+    state["metrics_split"] = "validation"
     return model, state
 
 

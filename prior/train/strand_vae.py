@@ -1,4 +1,6 @@
-"""Training the strand-VAE on the synthetic dataset (``groomfit train strand-vae``)."""
+"""Training the strand-VAE on the synthetic dataset (``groomfit train strand-vae``),
+with strand-level augmentation (:mod:`prior.strand_augment`) and checkpoints
+picked on a validation split carved from train."""
 
 from __future__ import annotations
 
@@ -9,8 +11,9 @@ import numpy as np
 import torch
 
 from prior.eval_metrics import per_groom_mean, strand_errors_mm
+from prior.strand_augment import AugmentConfig, augment_strands
 from prior.strand_vae import StrandVAE, StrandVAEConfig, strand_vae_loss
-from prior.synth.dataset import load_split, read_manifest
+from prior.synth.dataset import SplitData, load_split, read_manifest, split_validation
 from prior.train.loop import BatchSchedule, LoopConfig, distributed, load_best, run_loop, step_seed
 
 
@@ -22,8 +25,9 @@ class StrandData:
     groom: np.ndarray
 
 
-def strand_data(folder: str | Path, split: str) -> StrandData:
-    d = load_split(folder, split)
+def strand_data(source: str | Path | SplitData, split: str = "train") -> StrandData:
+    """The present strands of a dataset split (or of loaded grooms), root-relative."""
+    d = source if isinstance(source, SplitData) else load_split(source, split)
     rel = d.strands - d.strands[:, :, :1]
     groom = np.repeat(np.arange(len(d.strands)), d.present.sum(1))
     return StrandData(torch.from_numpy(np.ascontiguousarray(rel[d.present])), groom)
@@ -56,20 +60,23 @@ def train_strand_vae(
     batch: int = 2048,
     val_strands: int = 20000,
     resume: bool = False,
+    augment: AugmentConfig | None = None,
 ) -> tuple[StrandVAE, dict]:
-    """Train; returns the best model (by held-out positional error) and the run state."""
+    """Train; returns the best model (by validation positional error, on
+    un-augmented strands) and the run state. ``augment=None`` trains on the
+    data as it is."""
     cfg, loop = cfg or StrandVAEConfig(), loop or LoopConfig()
     out_dir = Path(out_dir)
     manifest = read_manifest(data_dir)
     rank, world = distributed()
     torch.manual_seed(loop.seed)
-    train = strand_data(data_dir, "train")
-    test = strand_data(data_dir, "test")
+    fit, held = split_validation(load_split(data_dir, "train"))
+    train, valid = strand_data(fit), strand_data(held)
     rng = np.random.default_rng(loop.seed)
     pick = np.sort(
-        rng.choice(len(test.strands), min(val_strands, len(test.strands)), replace=False)
+        rng.choice(len(valid.strands), min(val_strands, len(valid.strands)), replace=False)
     )
-    val = StrandData(test.strands[pick], test.groom[pick])
+    val = StrandData(valid.strands[pick], valid.groom[pick])
 
     model = StrandVAE(cfg)
     sample = train.strands[
@@ -84,7 +91,10 @@ def train_strand_vae(
     def step(m, i: int) -> dict[str, torch.Tensor]:
         # the noise is a function of the step, so a resumed run is exact
         gen.manual_seed(step_seed(loop.seed, i, rank))
-        code = model.represent(train.strands[torch.from_numpy(schedule(i))])
+        strands = train.strands[torch.from_numpy(schedule(i))]
+        if augment is not None and augment.active():
+            strands = augment_strands(strands, augment, gen)
+        code = model.represent(strands)
         code_hat, mu, logvar = m(code, generator=gen)  # through the DDP wrapper when there is one
         return strand_vae_loss(cfg, code_hat, code, mu, logvar, model)
 
@@ -92,8 +102,10 @@ def train_strand_vae(
         r = evaluate_strand_vae(m, val)
         return {"val": r["pos_err_mm"], **r}
 
-    config = {"model": asdict(cfg), "loop": asdict(loop), "batch": batch, "data": manifest}
+    config = {"model": asdict(cfg), "loop": asdict(loop), "batch": batch, "data": manifest,
+              "augment": asdict(augment) if augment is not None else None}  # fmt: skip
     state = run_loop(model, step, evaluate, out_dir, loop, "strand-vae", config, resume,
                      plot_keys=("total", "position_mm", "amplitude", "phase", "val"))  # fmt: skip
     load_best(model, out_dir)
+    state["metrics_split"] = "validation"
     return model, state

@@ -229,3 +229,20 @@ def test_upsampler_training_refuses_bad_arguments(tmp_path):
     assert cli(*base, "--pen-weight", -1) == 2
     assert cli("train", "strand-vae", "-o", tmp_path / "y") == 2  # needs --data
     assert not (tmp_path / "x").exists()
+
+
+def test_checkpoints_are_picked_on_training_grooms_with_augmentation(tmp_path, head):
+    """No test split at all: the validation grooms are carved from train, and
+    the augmentation (on unless --no-augment) changes what the network sees."""
+    data = tmp_path / "ds"
+    build_dataset(data, per_category=3, test_per_category=0, categories=["bob"])
+    aug, plain = tmp_path / "aug", tmp_path / "plain"
+    assert _train(data, aug, 3) == 0
+    assert _train(data, plain, 3, "--no-augment") == 0
+    meta = json.loads((aug / "model.json").read_text())
+    assert meta["metrics_split"] == "validation"
+    saved = torch.load(aug / "checkpoint.pt", weights_only=True)
+    assert saved["config"]["augment"]["bend"] > 0
+    assert torch.load(plain / "checkpoint.pt", weights_only=True)["config"]["augment"] is None
+    a, b = _weights(aug), _weights(plain)
+    assert any(not torch.equal(a[k], b[k]) for k in a)
