@@ -99,6 +99,14 @@ def add_parser(sub) -> None:
         help="strand-VAE: train on the strands as they are, without the random bends, "
         "scalings and curls of prior/strand_augment.py",
     )
+    p.add_argument(
+        "--select-on",
+        choices=["validation", "test"],
+        default="validation",
+        help="VAEs: pick the checkpoint on validation grooms carved from train (default), "
+        "or train on all of train and pick on the test split, as the runs before the "
+        "validation split did",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, help="torch CPU threads")
     p.add_argument(
@@ -145,7 +153,7 @@ def run(args) -> int:
         augment = None if args.no_augment else AugmentConfig()
         model, state = train_strand_vae(args.data, args.output, cfg, loop,
                                         batch=args.batch or 2048, resume=args.resume,
-                                        augment=augment)  # fmt: skip
+                                        augment=augment, select_on=args.select_on)  # fmt: skip
     else:
         from prior.hairstyle_vae import HairstyleVAEConfig
         from prior.train.hairstyle_vae import train_hairstyle_vae
@@ -163,6 +171,7 @@ def run(args) -> int:
             loop,
             batch=args.batch or 32,
             resume=args.resume,
+            select_on=args.select_on,
         )
     rank, _ = distributed()
     if rank != 0:

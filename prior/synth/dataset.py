@@ -227,6 +227,17 @@ def split_validation(d: SplitData, every: int = VALIDATION_EVERY) -> tuple[Split
     return subset_split(d, ~val), subset_split(d, val)
 
 
+def selection_split(folder: str | os.PathLike, select_on: str = "validation"):
+    """(training grooms, grooms that pick the checkpoint) of a dataset folder:
+    train minus validation and validation (:func:`split_validation`), or with
+    ``select_on="test"`` all of train and the test split."""
+    if select_on == "validation":
+        return split_validation(load_split(folder, "train"))
+    if select_on == "test":
+        return load_split(folder, "train"), load_split(folder, "test")
+    raise GroomfitError(f"select_on must be 'validation' or 'test', not {select_on!r}")
+
+
 def read_manifest(folder: str | os.PathLike) -> dict:
     path = Path(folder) / "manifest.json"
     try:

@@ -13,7 +13,7 @@ from prior.evaluate import evaluate_hairstyle_vae
 from prior.hairstyle_vae import HairstyleVAE, HairstyleVAEConfig, hairstyle_vae_loss
 from prior.latent_maps import MapData, map_data_from_split, scalp_mask
 from prior.strand_vae import StrandVAE
-from prior.synth.dataset import SplitData, load_split, read_manifest, split_validation
+from prior.synth.dataset import SplitData, load_split, read_manifest, selection_split
 from prior.train.loop import BatchSchedule, LoopConfig, distributed, load_best, run_loop, step_seed
 from prior.weights import load_strand_vae
 
@@ -32,13 +32,16 @@ def train_hairstyle_vae(
     loop: LoopConfig | None = None,
     batch: int = 32,
     resume: bool = False,
+    select_on: str = "validation",
 ) -> tuple[HairstyleVAE, dict]:
+    """Train on a frozen strand-VAE; ``select_on`` as in
+    :func:`prior.train.strand_vae.train_strand_vae`."""
     cfg, loop = cfg or HairstyleVAEConfig(), loop or LoopConfig()
     manifest = read_manifest(data_dir)
     rank, world = distributed()
     torch.manual_seed(loop.seed)
     strand_vae = load_strand_vae(strand_vae_weights)
-    fit, held = split_validation(load_split(data_dir, "train"))
+    fit, held = selection_split(data_dir, select_on)
     train = map_data(fit, "train", strand_vae, mirror=True)
     val = map_data(held, "train", strand_vae, mirror=False)
     scalp = scalp_mask()
@@ -66,7 +69,7 @@ def train_hairstyle_vae(
                      plot_keys=("total", "latent_map", "baldness", "val"))  # fmt: skip
     load_best(model, Path(out_dir))
     fit_code_distribution(model, train)
-    state["metrics_split"] = "validation"
+    state["metrics_split"] = select_on
     return model, state
 
 

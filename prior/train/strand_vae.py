@@ -13,7 +13,7 @@ import torch
 from prior.eval_metrics import per_groom_mean, strand_errors_mm
 from prior.strand_augment import AugmentConfig, augment_strands
 from prior.strand_vae import StrandVAE, StrandVAEConfig, strand_vae_loss
-from prior.synth.dataset import SplitData, load_split, read_manifest, split_validation
+from prior.synth.dataset import SplitData, load_split, read_manifest, selection_split
 from prior.train.loop import BatchSchedule, LoopConfig, distributed, load_best, run_loop, step_seed
 
 
@@ -61,16 +61,19 @@ def train_strand_vae(
     val_strands: int = 20000,
     resume: bool = False,
     augment: AugmentConfig | None = None,
+    select_on: str = "validation",
 ) -> tuple[StrandVAE, dict]:
     """Train; returns the best model (by validation positional error, on
     un-augmented strands) and the run state. ``augment=None`` trains on the
-    data as it is."""
+    data as it is. ``select_on="test"`` trains on every training groom and
+    picks the checkpoint on the test split, as the runs before the validation
+    split did (to reproduce them)."""
     cfg, loop = cfg or StrandVAEConfig(), loop or LoopConfig()
     out_dir = Path(out_dir)
     manifest = read_manifest(data_dir)
     rank, world = distributed()
     torch.manual_seed(loop.seed)
-    fit, held = split_validation(load_split(data_dir, "train"))
+    fit, held = selection_split(data_dir, select_on)
     train, valid = strand_data(fit), strand_data(held)
     rng = np.random.default_rng(loop.seed)
     pick = np.sort(
@@ -107,5 +110,5 @@ def train_strand_vae(
     state = run_loop(model, step, evaluate, out_dir, loop, "strand-vae", config, resume,
                      plot_keys=("total", "position_mm", "amplitude", "phase", "val"))  # fmt: skip
     load_best(model, out_dir)
-    state["metrics_split"] = "validation"
+    state["metrics_split"] = select_on
     return model, state

@@ -231,7 +231,7 @@ def test_upsampler_training_refuses_bad_arguments(tmp_path):
     assert not (tmp_path / "x").exists()
 
 
-def test_checkpoints_are_picked_on_training_grooms_with_augmentation(tmp_path, head):
+def test_checkpoints_are_picked_on_training_grooms_with_augmentation(tiny_data, tmp_path, head):
     """No test split at all: the validation grooms are carved from train, and
     the augmentation (on unless --no-augment) changes what the network sees."""
     data = tmp_path / "ds"
@@ -246,3 +246,7 @@ def test_checkpoints_are_picked_on_training_grooms_with_augmentation(tmp_path, h
     assert torch.load(plain / "checkpoint.pt", weights_only=True)["config"]["augment"] is None
     a, b = _weights(aug), _weights(plain)
     assert any(not torch.equal(a[k], b[k]) for k in a)
+    # picking on the test split, as the runs before the validation split did
+    assert _train(data, tmp_path / "t", 3, "--select-on", "test") == 2  # this data has no test split
+    assert _train(tiny_data, tmp_path / "u", 3, "--select-on", "test") == 0
+    assert json.loads((tmp_path / "u" / "model.json").read_text())["metrics_split"] == "test"
