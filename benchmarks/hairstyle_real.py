@@ -8,7 +8,8 @@ the benchmark scenes are (:func:`recon.bench.register_real_groom`); every
 guide texel takes the strand whose root is nearest (present when within 1 cm).
 Procedural grooms of some recipes, drawn at full density from a seed outside
 the training split, are sampled the same way as a reference. For each groom
-it prints a markdown row: the largest strand latent (in the hairstyle-VAE's
+it prints a markdown row: the guides present in and out (of the 320
+texels; a real groom covers only part of the template scalp), the largest strand latent (in the hairstyle-VAE's
 input normalisation, per dimension), the code's norm in the prior's standard units (the
 training codes have about sqrt(512) = 22.6), the median strand length in and
 out (cm), and the positional guide error (mm, mean over the guides present in
@@ -59,6 +60,8 @@ def round_trip(prior, strands: torch.Tensor) -> dict:
         "length_in_cm": length_cm(guides[present]),
         "length_out_cm": length_cm(out[kept]) if kept.any() else 0.0,
         "pos_err_mm": err,
+        "present_in": int(present.sum()),
+        "present_out": int(kept.sum()),
     }
 
 
@@ -71,20 +74,23 @@ def main(synthetic_seed: int = 5, weights: str | None = None) -> list[tuple[str,
     torch.manual_seed(0)
     prior = GroomPrior.load(weights)
     rows = []
+    seen = set()
     for scene in bench.SCENES:
-        if scene.groom_file is None:
-            continue
+        if scene.groom_file is None or scene.groom_file in seen:
+            continue  # the own-head scenes bring the same groom onto the template head
+        seen.add(scene.groom_file)
         groom = bench.scene_groom(scene)  # on the template head
         rows.append((scene.name, round_trip(prior, Strands.from_curves(groom, 100).points)))
     for category in SYNTHETIC:
         strands = generate(category, synthetic_seed, roots="dense").strands.points
         rows.append((f"{category} (seed {synthetic_seed})", round_trip(prior, strands)))
-    print("| groom | largest strand latent | code norm | length in (cm) | length out (cm) "
-          "| guide pos. err (mm) |")  # fmt: skip
-    print("|---|---:|---:|---:|---:|---:|")
+    print("| groom | guides in / out | largest strand latent | code norm | length in (cm) "
+          "| length out (cm) | guide pos. err (mm) |")  # fmt: skip
+    print("|---|---:|---:|---:|---:|---:|---:|")
     for name, r in rows:
-        print(f"| {name} | {r['z_max']:.1f} | {r['u_norm']:.1f} | {r['length_in_cm']:.1f} | "
-              f"{r['length_out_cm']:.1f} | {r['pos_err_mm']:.1f} |")  # fmt: skip
+        print(f"| {name} | {r['present_in']} / {r['present_out']} | {r['z_max']:.1f} | "
+              f"{r['u_norm']:.1f} | {r['length_in_cm']:.1f} | {r['length_out_cm']:.1f} | "
+              f"{r['pos_err_mm']:.1f} |")  # fmt: skip
     return rows
 
 

@@ -92,6 +92,7 @@ class Style:
     face_clear: float = 80.0  # steering sideways out of the space in front of the face, 1/m
     attractor: Attractor | None = None
     jitter: float = 0.15  # random tilt of the root direction, rad
+    root_ramp: float = 0.5  # clearance per metre of strand near the root (how flat roots may leave)
     wave_amplitude: float = 0.0
     wave_period: float = 0.08
     curl_radius: float = 0.0
@@ -207,7 +208,7 @@ def grow_centrelines(
             force[in_face, 2] -= 0.5 * style.face_clear
         direction = _normalize(direction + ds[:, None] * force)
         nxt = p + ds[:, None] * direction
-        ramp = np.minimum(clearance, (k * ds) * 0.5)  # no clearance jump at the root
+        ramp = np.minimum(clearance, (k * ds) * style.root_ramp)  # no clearance jump at the root
         nxt = collider.push(nxt, ramp)
         step = nxt - p
         direction = _normalize(step)
@@ -346,7 +347,7 @@ def add_detail(
             wave = np.sin(2 * np.pi * freq * frac + ph) - np.sin(ph)
             offset += (style.frizz * wild * frac**1.5 * wave)[..., None] * dirs * 0.7
     y = x + offset
-    clearance = np.minimum(style.clearance, 0.5 * s).reshape(-1)
+    clearance = np.minimum(style.clearance, style.root_ramp * s).reshape(-1)
     collider = Collider(head)
     y = y.reshape(-1, 3)
     for _ in range(2):  # a second pass catches points pushed into a neighbouring fold

@@ -10,8 +10,14 @@ whole. The ``mixed`` category (:data:`MIXED`) grows such grooms:
    of the scalp. The regions are cut by a smooth field with a noisy boundary:
    a parting line at any angle, front against back (fringes), top layer against
    the hair under it, or random blobs.
-2. **Strand statistics.** Every part's lengths are scaled (up to 80 cm), and
-   parts without curls may get loose spiral waves (phase shared by a clump).
+2. **Strand statistics.** Every part's lengths are scaled (up to 80 cm), its
+   strands leave the scalp at another angle (real roots leave at anything from
+   nearly flat to nearly upright, the recipes at about one), and parts without
+   curls may get loose spiral waves (phase shared by a clump).
+   **Coverage.** Hair may cover only part of the template scalp (a real
+   hairline, or a groom made on another head, leaves a band of it bare) and
+   a share of roots may be missing at random (a sparse guide file), so that
+   missing hair is not always the short hair of the balding recipes.
 3. **Strays.** A fraction of strands bend away from their neighbours
    (flyaways), and every strand gets a slow lateral drift that makes it cross
    its neighbours.
@@ -58,16 +64,17 @@ class Mixed:
     cross: float = 0.0  # amplitude of each strand's lateral drift at the tip
     deform: float = 0.0  # displacement of the tips by the deformation field
     wind: float = 0.0  # 0 = smooth noise only .. 1 = a uniform push only
+    bare: Callable[[Roots], np.ndarray] | None = None  # (R,) True where no hair grows
     seed: int = 0
 
     def bald(self, roots: Roots) -> np.ndarray:
-        """``(R,)`` True where the part owning a root is bald there."""
+        """``(R,)`` True where the part owning a root is bald there, or bare."""
         owner = self.owner(roots)
-        out = np.zeros(len(roots), dtype=bool)
+        out = np.zeros(len(roots), dtype=bool) if self.bare is None else self.bare(roots)
         for k, style in enumerate(self.styles):
             mine = owner == k
             if style.bald is not None and mine.any():
-                out[mine] = np.asarray(style.bald(roots.subset(mine)), dtype=bool)
+                out[mine] |= np.asarray(style.bald(roots.subset(mine)), dtype=bool)
         return out
 
     def grow(self, roots: Roots, head: TemplateHead) -> np.ndarray:
@@ -81,7 +88,8 @@ class Mixed:
         grown = out
         out = stray(out, uv_keys(roots.uv), self.seed, self.flyaways, self.cross)
         out = deform(out, self.seed, self.deform, self.wind)
-        return settle(out, head, reference=grown)
+        ramp = min(style.root_ramp for style in self.styles)
+        return settle(out, head, reference=grown, ramp=ramp)
 
 
 # --- the regions -------------------------------------------------------------
@@ -119,6 +127,37 @@ def region_owner(layout: str, parts: int, seed: int) -> Callable[[Roots], np.nda
     return owner
 
 
+def bare_scalp(coverage: float, dropout: float, seed: int) -> Callable[[Roots], np.ndarray]:
+    """``Roots -> (R,)`` True where a groom leaves the scalp bare.
+
+    About a ``coverage`` share of the template scalp is bare in one contiguous
+    band (mostly low on the head: the nape, the sides, the temples), cut by a
+    threshold fixed on the template's guide roots so that any root set gets the
+    same band; ``dropout`` is the chance that any root is missing at random.
+    """
+    from prior.head import GUIDE_RES, template_head
+
+    rng = np.random.default_rng([seed, 441])
+    towards = rng.normal(size=3) * np.array([1.0, 0.5, 1.0]) + np.array([0.0, -0.8, 0.0])
+    towards /= np.linalg.norm(towards)
+
+    def field(p: np.ndarray) -> np.ndarray:
+        return p @ towards / 0.04 + 0.8 * smooth_noise(p, seed, 443, 0.06)
+
+    threshold = np.inf
+    if coverage > 0:
+        reference = template_head().scalp(GUIDE_RES).roots()[0].astype(np.float64)
+        threshold = float(np.quantile(field(reference), 1.0 - min(coverage, 0.9)))
+
+    def bare(r: Roots) -> np.ndarray:
+        out = field(r.positions) > threshold
+        if dropout > 0:
+            out |= hash_uniform(uv_keys(r.uv), seed, 447)[:, 0] < dropout
+        return out
+
+    return bare
+
+
 # --- strand statistics -------------------------------------------------------
 
 
@@ -128,6 +167,16 @@ def scaled_length(style: Style, scale: float) -> Style:
     return dataclasses.replace(
         style, length=lambda r: np.minimum(np.asarray(base(r)) * scale, MAX_LENGTH)
     )
+
+
+def with_lift(style: Style, offset: float, jitter: float) -> Style:
+    """The style with its strands leaving the scalp ``offset`` more upright
+    (``lift`` clipped to 0.02-0.95; a negative offset also lets roots leave
+    flatter than the head push near the root allows by default) and a random
+    root tilt of at least ``jitter`` rad."""
+    lift = float(np.clip(style.lift + offset, 0.02, 0.95))
+    ramp = style.root_ramp * float(np.clip(1.0 + 2.5 * offset, 0.15, 1.0))
+    return dataclasses.replace(style, lift=lift, jitter=max(style.jitter, jitter), root_ramp=ramp)
 
 
 def with_spiral(style: Style, radius: float, pitch: float, clump: float) -> Style:
@@ -215,10 +264,11 @@ def deform(points: np.ndarray, seed: int, amount: float, wind: float) -> np.ndar
 
 
 def settle(points: np.ndarray, head: TemplateHead, reference: np.ndarray | None = None,
-           clearance: float = 0.002) -> np.ndarray:  # fmt: skip
+           clearance: float = 0.002, ramp: float = 0.5) -> np.ndarray:  # fmt: skip
     """Restore the segment lengths of ``reference`` (default: the strands'
     own, so only the head push changes them) by follow-the-leader from the
-    root, push the strands out of the head, resample to 100 points by arc."""
+    root, push the strands out of the head to ``clearance`` (``ramp`` times
+    the arc length near the root), resample to 100 points by arc."""
     ref = points if reference is None else reference
     lengths = np.linalg.norm(np.diff(ref, axis=1), axis=-1)
     out = points.copy()
@@ -227,7 +277,7 @@ def settle(points: np.ndarray, head: TemplateHead, reference: np.ndarray | None 
         step /= np.maximum(np.linalg.norm(step, axis=-1, keepdims=True), 1e-12)
         out[:, i] = out[:, i - 1] + lengths[:, i - 1 : i] * step
     s, _ = _arc_fraction(out)
-    need = np.minimum(clearance, 0.5 * s).reshape(-1)
+    need = np.minimum(clearance, ramp * s).reshape(-1)
     collider = Collider(head)
     flat = out.reshape(-1, 3)
     for _ in range(2):
@@ -265,6 +315,7 @@ def build_mixed(p: dict[str, float], seed: int) -> Mixed:
         style = rec.style(rec.sample(sub), sub)
         scale = p["length_scale"] * float(np.exp(rng.normal(0.0, 0.15)))
         style = scaled_length(style, scale)
+        style = with_lift(style, p["lift"] + float(rng.normal(0.0, 0.1)), 0.35)
         style = with_spiral(style, max(p["spiral"], 0.0), p["spiral_pitch"], 0.12)
         styles.append(style)
         seeds.append(sub)
@@ -276,6 +327,7 @@ def build_mixed(p: dict[str, float], seed: int) -> Mixed:
         cross=p["cross"],
         deform=max(p["deform"], 0.0),
         wind=p["wind"],
+        bare=bare_scalp(max(p["coverage"], 0.0), max(p["dropout"], 0.0), seed),
         seed=seed,
     )
 
@@ -293,6 +345,9 @@ MIXED = Recipe(
         "cross": (0.0, 0.012),
         "deform": (-0.01, 0.06),  # tip displacement (m); <= 0: none
         "wind": (0.0, 1.0),
+        "lift": (-0.3, 0.4),  # added to each part's lift (how upright roots leave the scalp)
+        "coverage": (-0.4, 0.5),  # share of the template scalp left bare; <= 0: none
+        "dropout": (-0.5, 0.6),  # chance a root is missing at random; <= 0: none
     },
     build_mixed,  # type: ignore[arg-type]  # a Mixed, not a Style: generate() grows both
 )

@@ -247,6 +247,8 @@ def test_checkpoints_are_picked_on_training_grooms_with_augmentation(tiny_data, 
     a, b = _weights(aug), _weights(plain)
     assert any(not torch.equal(a[k], b[k]) for k in a)
     # picking on the test split, as the runs before the validation split did
-    assert _train(data, tmp_path / "t", 3, "--select-on", "test") == 2  # this data has no test split
+    assert (
+        _train(data, tmp_path / "t", 3, "--select-on", "test") == 2
+    )  # this data has no test split
     assert _train(tiny_data, tmp_path / "u", 3, "--select-on", "test") == 0
     assert json.loads((tmp_path / "u" / "model.json").read_text())["metrics_split"] == "test"

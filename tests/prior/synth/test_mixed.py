@@ -53,10 +53,12 @@ def test_a_two_part_groom_grows_each_part_with_its_own_recipe(head):
     owner = mixed.owner(roots)
     assert set(owner) == {0, 1}
     for k, (style, sub) in enumerate(zip(mixed.styles, mixed.seeds, strict=True)):
-        # with no strays or deformation, a part is its own recipe's groom
+        # with no strays or deformation, a part is its own recipe's groom (up
+        # to the last head push, which may move a point by a millimetre)
         mine = owner == k
         own = grow(style, roots.subset(mine), head, sub)
-        np.testing.assert_allclose(plain.strands.points.numpy()[mine], own, atol=5e-4)
+        err = np.abs(plain.strands.points.numpy()[mine] - own).max(axis=(1, 2))
+        assert np.median(err) < 2e-4 and err.max() < 2e-3
 
 
 def test_a_strand_does_not_depend_on_the_other_roots_grown_with_it(head):
@@ -131,3 +133,33 @@ def test_mixed_grooms_span_more_than_the_recipes(head):
         assert np.isfinite(g.strands.points.numpy()).all()
     assert max(parts) >= 2 and min(parts) == 1
     assert max(lengths) > 0.3
+
+
+def test_bare_scalp_and_root_angles_vary_like_real_grooms(head):
+    from prior.synth.mixed import bare_scalp, with_lift
+
+    roots = _scalp_roots(head)
+    assert not bare_scalp(0.0, 0.0, seed=1)(roots).any()
+    band = bare_scalp(0.3, 0.0, seed=1)(roots)
+    assert 0.25 < band.mean() < 0.35  # the asked share of the template scalp
+    # the band is contiguous: most bare roots have bare neighbours
+    from scipy.spatial import cKDTree
+
+    _, nb = cKDTree(roots.positions).query(roots.positions[band], k=5)
+    assert band[nb[:, 1:]].mean() > 0.7
+    sparse = bare_scalp(0.0, 0.5, seed=1)(roots)
+    assert 0.4 < sparse.mean() < 0.6
+    # the same band for a subset of the roots (keyed to position, not index)
+    np.testing.assert_array_equal(bare_scalp(0.3, 0.5, 1)(roots.subset(slice(0, 50))),
+                                  bare_scalp(0.3, 0.5, 1)(roots)[:50])  # fmt: skip
+    _, style = style_for("bob", 0)
+    flat, upright = with_lift(style, -0.3, 0.35), with_lift(style, 0.4, 0.35)
+    cos = {}
+    for name, s in (("flat", flat), ("upright", upright)):
+        from prior.synth.engine import grow
+
+        pts = grow(s, roots, head, 0)
+        first = pts[:, 1] - pts[:, 0]
+        first /= np.linalg.norm(first, axis=1, keepdims=True)
+        cos[name] = np.median((first * roots.normals).sum(1))
+    assert cos["flat"] < 0.3 < 0.6 < cos["upright"]
