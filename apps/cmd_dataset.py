@@ -62,6 +62,8 @@ def run(args) -> int:
     counts = {}
     if args.mixed and (args.category is None or "mixed" in args.category):
         counts["mixed"] = (args.mixed, args.mixed_test)
+    if not cats and not counts:
+        raise GroomfitError("nothing to generate: --category mixed with --mixed 0")
     total = (args.per_category + args.test_per_category) * len(cats) + sum(
         map(sum, counts.values())
     )

@@ -26,3 +26,4 @@ def test_cli_dataset_mixed_counts(tmp_path, capsys):
     assert manifest["counts"]["mixed"] == {"train": 2, "test": 1}
     assert list(load_split(out, "train").category) == ["bob", "mixed", "mixed"]
     assert cli("dataset", "-o", tmp_path / "n", "--mixed", -1) == 2
+    assert cli("dataset", "-o", tmp_path / "o", "--category", "mixed", "--mixed", 0) == 2
