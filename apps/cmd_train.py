@@ -62,7 +62,11 @@ def add_parser(sub) -> None:
                    "(0 = the paper's pure GAN)")  # fmt: skip
     p.add_argument("--pen-weight", type=float, default=1.0,
                    help="upsampler: weight of the mean depth (mm) of generated strands inside "
-                   "the head (0 = off)")  # fmt: skip
+                   "the head; hairstyle-vae: the same for the strands of random samples "
+                   "(0 = off)")  # fmt: skip
+    p.add_argument("--input-noise", type=float, default=0.25,
+                   help="hairstyle-vae: std of the noise on the encoder's standardised input "
+                   "(denoising; 0 = off)")  # fmt: skip
     p.add_argument("--categories", nargs="+", metavar="NAME",
                    help="upsampler: train (and evaluate) on these recipe categories only")  # fmt: skip
     p.add_argument("--workers", type=int, default=1,
@@ -160,7 +164,9 @@ def run(args) -> int:
 
         if args.strand_vae is None:
             raise GroomfitError("hairstyle-vae needs --strand-vae WEIGHTS (a trained strand-VAE)")
-        cfg = HairstyleVAEConfig()
+        if args.pen_weight < 0 or args.input_noise < 0:
+            raise GroomfitError("--pen-weight and --input-noise must be >= 0")
+        cfg = HairstyleVAEConfig(input_noise=args.input_noise, sample_pen_weight=args.pen_weight)
         if args.channels:
             cfg.wide, cfg.narrow = args.channels, max(args.channels // 2, 1)
         model, state = train_hairstyle_vae(

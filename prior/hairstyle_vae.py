@@ -12,6 +12,15 @@ texels; binary cross-entropy on logits rather than the paper's L1, which
 stalls with a saturated sigmoid: the first run kept predicting "no
 baldness" for 1,400 steps), KL with lambda = 0.01 (averaged over the 512
 dimensions).
+
+Two training terms go beyond the paper, both aimed at hair that is not in
+the training set: ``input_noise`` perturbs the encoder's input (standardised
+units, the target stays clean), a denoising objective that teaches the
+encoder to map latent-maps slightly off the training manifold (real hair
+through the strand-VAE) onto codes the decoder knows; ``sample_pen_weight``
+weights the mean depth (mm) inside the head of strands decoded from random
+codes (:func:`sample_penetration_mm`), so that the codes the sampler draws,
+not only the training grooms' own codes, decode to hair outside the head.
 """
 
 from __future__ import annotations
@@ -21,6 +30,9 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 from torch.nn import functional as F
+
+from prior.refine import CLEARANCE
+from prior.sdf import penetration_depth
 
 MAP_CHANNELS = 64
 MAP_SIZE = (24, 32)
@@ -34,6 +46,10 @@ class HairstyleVAEConfig:
     narrow: int = 64  # paper: 512
     kl_weight: float = 0.01  # lambda_KL^h (paper Eq. 4)
     baldness_weight: float = 1.0
+    # training only: Gaussian noise on the encoder's standardised input
+    input_noise: float = 0.25
+    # training only: x the mean depth (mm) in the head of random samples' strands
+    sample_pen_weight: float = 1.0
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -133,13 +149,25 @@ class HairstyleVAE(nn.Module):
         m = y[:, :-1] * self.map_std[:, None, None] + self.map_mean[:, None, None]
         return m, y[:, -1:]
 
-    def forward(self, latent_map, baldness, scalp, generator: torch.Generator | None = None):
+    def forward(self, latent_map, baldness, scalp, generator: torch.Generator | None = None,
+                sample_eps: torch.Tensor | None = None):  # fmt: skip
+        """Reconstruct a batch: ``(latent_map_hat, baldness_logits, mu, logvar)``.
+
+        ``sample_eps (S, latent)``: also decode ``S`` random codes drawn from
+        the Gaussian of this batch's posterior means (detached), in the same
+        call (one graph, so a DDP wrapper sees every use of the weights); the
+        first two outputs then have ``B + S`` rows, the samples last."""
         mu, logvar = self.encode(latent_map, baldness, scalp)
         if self.training:
             eps = torch.randn(mu.shape, generator=generator, dtype=mu.dtype, device=mu.device)
             h = mu + eps * torch.exp(0.5 * logvar)
         else:
             h = mu
+        if sample_eps is not None:
+            if len(mu) < 2:
+                raise ValueError("sample_eps needs a batch of at least 2 grooms")
+            c = mu.detach()
+            h = torch.cat([h, c.mean(0) + c.std(0) * sample_eps.to(c)])
         m, b = self.decode(h)
         return m, b, mu, logvar
 
@@ -158,3 +186,28 @@ def hairstyle_vae_loss(cfg, model, m_hat, b_hat, latent_map, baldness, scalp, mu
     kl = (-0.5 * (1 + logvar - mu.pow(2) - logvar.exp()).sum(-1)).mean()
     total = rec_m + cfg.baldness_weight * rec_b + cfg.kl_weight * kl / cfg.latent
     return {"latent_map": rec_m, "baldness": rec_b, "kl": kl, "total": total}
+
+
+def sample_penetration_mm(strand_vae, sample_map: torch.Tensor, sample_logits: torch.Tensor,
+                          roots: torch.Tensor, texels: torch.Tensor, sdf,
+                          clearance: float = CLEARANCE) -> torch.Tensor:  # fmt: skip
+    """Mean depth (mm) inside the head of the strands of decoded samples.
+
+    Args:
+        strand_vae: the frozen strand-VAE that decodes the map's latents.
+        sample_map: ``(S, 64, 24, 32)`` decoded latent-maps.
+        sample_logits: ``(S, 1, 24, 32)`` their baldness logits; each texel's
+            depth is weighted by its (detached) probability of hair, since
+            bald texels grow no strand.
+        roots: ``(P, 3)`` metres and ``texels (P, 2)``: the guide texels to
+            grow (a subset of the scalp keeps the term cheap).
+        sdf: the head's signed distance (metres, negative inside); depth is
+            measured below the surface ``clearance`` metres outside it.
+
+    Returns a scalar, differentiable in ``sample_map``; 0 when no point is in.
+    """
+    lat = sample_map[:, :, texels[:, 0], texels[:, 1]].transpose(1, 2)  # (S, P, 64)
+    strands = strand_vae.decode_strands(lat, roots.expand(len(lat), -1, -1))  # (S, P, 100, 3)
+    depth = penetration_depth(sdf, strands[..., 1:, :], clearance).mean(-1) * 1000.0  # (S, P)
+    hair = 1.0 - torch.sigmoid(sample_logits[:, 0, texels[:, 0], texels[:, 1]]).detach()
+    return (depth * hair).sum() / hair.sum().clamp(min=1e-6)

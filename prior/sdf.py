@@ -6,6 +6,8 @@
   KD-tree of candidate triangles.
 * :class:`SDFGrid` -- a precomputed grid sampled trilinearly in torch,
   differentiable in the query points; used for penetration queries.
+* :func:`penetration_depth` -- how deep points lie inside, the training
+  losses' penetration term.
 
 Sign convention: negative inside, positive outside, metres.
 """
@@ -192,3 +194,11 @@ class SDFGrid:
             p = points.detach().requires_grad_(True)
             (g,) = torch.autograd.grad(self(p).sum(), p)
         return g
+
+
+def penetration_depth(sdf, points: torch.Tensor, clearance: float = 0.0) -> torch.Tensor:
+    """Depth (metres, >= 0) of ``points (..., 3)`` below the surface
+    ``clearance`` metres outside the zero level of ``sdf`` (a callable such as
+    :class:`SDFGrid`, negative inside); 0 beyond it. Shape ``(...)``,
+    differentiable in the points where positive."""
+    return (clearance - sdf(points.reshape(-1, 3))).clamp(min=0.0).reshape(points.shape[:-1])

@@ -62,6 +62,7 @@ from prior.freq_code import NUM_SEGMENTS
 from prior.guide_grid import GuideMap, neighbours
 from prior.head import DENSE_RES, GUIDE_RES, template_head
 from prior.refine import CLEARANCE
+from prior.sdf import penetration_depth
 from prior.synth import RECIPES, generate
 from prior.synth.dataset import split_seeds
 from prior.train.loop import LoopConfig, distributed, load_best, run_loop, save_weights, step_seed
@@ -290,7 +291,7 @@ def penetration_mm(codes: torch.Tensor, roots: torch.Tensor, mask: torch.Tensor,
     Differentiable in the codes (the SDF grid is trilinear)."""
     pts = code_offsets(codes.permute(0, 2, 3, 1))[..., 1::stride, :]  # (B, h, w, P, 3)
     pts = pts + roots.permute(0, 2, 3, 1)[..., None, :]
-    depth = (CLEARANCE - sdf(pts.reshape(-1, 3))).clamp(min=0.0).reshape(pts.shape[:-1])
+    depth = penetration_depth(sdf, pts, CLEARANCE)
     m = mask[:, 0]
     return (depth.mean(-1) * m).sum() * 1000.0 / m.sum().clamp(min=1.0)
 

@@ -67,6 +67,11 @@ def test_hairstyle_vae_trains_on_a_strand_vae_and_groomprior_loads_both(tiny_dat
                "--eval-every", "3") == 0  # fmt: skip
     meta = json.loads((hv / "model.json").read_text())
     assert {"pos_err_mm", "loc_err_mm", "baldness_iou", "messiness_rel_mm"} <= set(meta["metrics"])
+    # the denoising noise and the samples' penetration term are on by default
+    assert "sample_pen" in (hv / "log.csv").read_text().splitlines()[0]
+    for flag in ("--input-noise", "--pen-weight"):
+        assert cli("train", "hairstyle-vae", "--data", str(tiny_data), "-o", str(tmp_path / "bad"),
+                   "--strand-vae", str(sv / "model.safetensors"), flag, "-1") == 2  # fmt: skip
     weights = tmp_path / "weights"
     weights.mkdir()
     (weights / "strand_vae.safetensors").write_bytes((sv / "model.safetensors").read_bytes())
