@@ -60,10 +60,10 @@ def add_parser(sub) -> None:
     p.add_argument("--rec-weight", type=float, default=0.1,
                    help="upsampler: weight of the L1 term to the true dense strands "
                    "(0 = the paper's pure GAN)")  # fmt: skip
-    p.add_argument("--pen-weight", type=float, default=1.0,
+    p.add_argument("--pen-weight", type=float,
                    help="upsampler: weight of the mean depth (mm) of generated strands inside "
-                   "the head; hairstyle-vae: the same for the strands of random samples "
-                   "(0 = off)")  # fmt: skip
+                   "the head (default 1); hairstyle-vae: the same for the strands of random "
+                   "samples (default 0.1); 0 = off")  # fmt: skip
     p.add_argument("--input-noise", type=float, default=0.25,
                    help="hairstyle-vae: std of the noise on the encoder's standardised input "
                    "(denoising; 0 = off)")  # fmt: skip
@@ -164,9 +164,11 @@ def run(args) -> int:
 
         if args.strand_vae is None:
             raise GroomfitError("hairstyle-vae needs --strand-vae WEIGHTS (a trained strand-VAE)")
-        if args.pen_weight < 0 or args.input_noise < 0:
+        cfg = HairstyleVAEConfig(input_noise=args.input_noise)
+        if args.pen_weight is not None:
+            cfg.sample_pen_weight = args.pen_weight
+        if cfg.sample_pen_weight < 0 or cfg.input_noise < 0:
             raise GroomfitError("--pen-weight and --input-noise must be >= 0")
-        cfg = HairstyleVAEConfig(input_noise=args.input_noise, sample_pen_weight=args.pen_weight)
         if args.channels:
             cfg.wide, cfg.narrow = args.channels, max(args.channels // 2, 1)
         model, state = train_hairstyle_vae(
@@ -244,7 +246,7 @@ def _run_upsampler(args) -> int:
     if args.batch is not None and args.batch < 1:
         raise GroomfitError(f"--batch must be >= 1, not {args.batch}")
     loss = UpsamplerLossConfig(gan_weight=args.gan_weight, rec_weight=args.rec_weight,
-                               pen_weight=args.pen_weight)  # fmt: skip
+                               pen_weight=1.0 if args.pen_weight is None else args.pen_weight)  # fmt: skip
     if loss.gan_weight < 0 or loss.rec_weight < 0 or loss.gan_weight + loss.rec_weight == 0:
         raise GroomfitError("--gan-weight and --rec-weight must be >= 0, not both 0")
     if loss.pen_weight < 0:

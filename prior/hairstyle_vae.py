@@ -48,8 +48,10 @@ class HairstyleVAEConfig:
     baldness_weight: float = 1.0
     # training only: Gaussian noise on the encoder's standardised input
     input_noise: float = 0.25
-    # training only: x the mean depth (mm) in the head of random samples' strands
-    sample_pen_weight: float = 1.0
+    # training only: x the mean depth (mm) in the head of random samples' strands;
+    # 1.0 slowed the first 600 steps' reconstruction by half, 0.1 kept samples
+    # as clear of the head (0.05 % of vertices inside) at a fifth of the cost
+    sample_pen_weight: float = 0.1
 
     def to_dict(self) -> dict:
         return asdict(self)
