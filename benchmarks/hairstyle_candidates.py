@@ -10,7 +10,11 @@ ground-truth guides (each texel's nearest-rooted strand), and prints a
 markdown table of the best ``--top`` under the fitting loss and under
 :func:`recon.objective.candidate_score` (the ranking the fit uses), with their loss
 terms (orientation sin², outside and coverage distances in pixels of a
-512-pixel image) and median strand length.
+512-pixel image) and median strand length. The views are weighted by their
+losses (``--view-weights loss``), not by their masks' agreement with the hair
+volume as the reconstruction weights them (this script carves no volume), so
+where a candidate is far off in a few views its score here is lower than
+the reconstruction's.
 """
 
 from __future__ import annotations

@@ -30,6 +30,8 @@ from prior import GroomfitError
 from prior.densify import FRAMES, METHODS
 from prior.refine import RefineConfig
 
+VIEW_WEIGHTS = ("agreement", "loss")  # ObjectiveConfig.view_weights
+
 __all__ = [
     "PRESETS",
     "DenseFitConfig",
@@ -142,6 +144,12 @@ class ObjectiveConfig:
         metavar="N"))  # fmt: skip
     coverage_pixels: int = field(default=800, metadata=_help(
         "mask pixels sampled per view", metavar="N"))  # fmt: skip
+    # a view where the groom is still wrong is not an outlier: weighting by the loss
+    # let the fit give up the views that show where it is wrong (benchmarks/VIEW_WEIGHTS.md)
+    view_weights: str = field(default="agreement", metadata=_help(
+        "how the views' image losses are weighted: 'agreement', by how well each mask agrees "
+        "with the hull carved from all of them (needs stage 1b; without it, as 'loss'), or "
+        "'loss', by each view's loss against the median", choices=VIEW_WEIGHTS))  # fmt: skip
     # off by default until it helps every bench scene (benchmarks/GEOMETRY_FIT.md)
     geometry: bool = field(default=False, metadata=_help(
         "stage 1b: the multi-view hair geometry (volume, 3D line field, out/geometry/) "
@@ -159,6 +167,10 @@ class ObjectiveConfig:
             raise GroomfitError("point stride must be 1..33")
         if self.interpolate < 0 or self.coverage_pixels < 1:
             raise GroomfitError("interpolate must be >= 0 and coverage-pixels >= 1")
+        if self.view_weights not in VIEW_WEIGHTS:
+            raise GroomfitError(
+                f"view weights must be one of {', '.join(VIEW_WEIGHTS)}, not {self.view_weights!r}"
+            )
         return self
 
 

@@ -184,12 +184,14 @@ def _reconstruct(capture_dir, out_dir, cfg: FitConfig, resume, overwrite, progre
         folder.claim("geometry")
         geo = stages.geometry(views, orients, align, head, out, run, cfg.run.export_frame)
         if not run.done("geometry"):
-            summary = {"points": len(geo.points), "voxels": int(geo.volume.occupied.sum())}
+            summary = {"points": len(geo.points), "voxels": int(geo.volume.occupied.sum()),
+                       "view_agreement": [round(float(a), 4) for a in geo.view_agreement]}  # fmt: skip
             run.finish("geometry", t0, geometry=summary)
     elif not run.done("geometry"):
         run.finish("geometry", t0, skipped="--no-geometry", geometry=None)
     terms = geo if cfg.objective.geometry else None  # --grow alone needs no 3D terms
-    objective = stages.objective(views, orients, align, head, cfg, device, terms)
+    agreement = geo.view_agreement if geo is not None else None
+    objective = stages.objective(views, orients, align, head, cfg, device, terms, agreement)
 
     u = None  # (2)
     if prior.hairstyle_size > 0:

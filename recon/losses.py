@@ -28,6 +28,7 @@ __all__ = [
     "penetration_loss",
     "huber",
     "robust_view_mean",
+    "robust_weights",
 ]
 
 
@@ -120,14 +121,34 @@ def penetration_loss(sdf: torch.Tensor, margin: float = 0.002) -> torch.Tensor:
     return (torch.relu(margin - sdf) * 1e3).square().mean()
 
 
-def robust_view_mean(losses: torch.Tensor, c: float = 3.0) -> tuple[torch.Tensor, torch.Tensor]:
-    """Combine per-view losses ``(V,)`` with weights ``1 / (1 + (L / (c · median))²)``
-    (held constant for the gradient): views far worse than the median -- a
-    wrong mask, a perturbed camera -- count less instead of dragging the groom.
+def robust_weights(badness: torch.Tensor, c: float = 3.0) -> torch.Tensor:
+    """Weights ``1 / (1 + (b / (c · median b))²)`` of non-negative per-view
+    ``badness (V,)`` (no gradient): 1 for a typical view, small for one far
+    worse than the median."""
+    if badness.ndim != 1 or len(badness) == 0:
+        raise ValueError("badness must be a non-empty (V,) tensor")
+    with torch.no_grad():
+        med = badness.median().clamp_min(1e-12)
+        return 1.0 / (1.0 + (badness / (c * med)).square())
+
+
+def robust_view_mean(
+    losses: torch.Tensor, c: float = 3.0, weights: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Combine per-view losses ``(V,)`` with ``weights (V,)``, by default
+    :func:`robust_weights` of the losses themselves (held constant for the
+    gradient): views far worse than the median -- a wrong mask, a perturbed
+    camera -- count less instead of dragging the groom. Fixed ``weights``
+    (e.g. from how well each mask agrees with the other views,
+    :func:`recon.geometry.volume.mask_agreement`) leave a view's pull on the
+    groom to its evidence, not to how wrong the groom still is there.
     Returns ``(weighted mean, weights (V,))``."""
     if losses.ndim != 1 or len(losses) == 0:
         raise ValueError("losses must be a non-empty (V,) tensor")
-    with torch.no_grad():
-        med = losses.median().clamp_min(1e-12)
-        w = 1.0 / (1.0 + (losses / (c * med)).square())
+    if weights is None:
+        w = robust_weights(losses.detach(), c)
+    else:
+        w = torch.as_tensor(weights, dtype=losses.dtype, device=losses.device)
+        if w.shape != losses.shape or not bool((w >= 0).all()) or float(w.sum()) <= 0:
+            raise ValueError(f"weights must be ({len(losses)},), non-negative, not all 0")
     return (w * losses).sum() / w.sum(), w

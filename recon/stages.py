@@ -135,7 +135,7 @@ def geometry(views, orients, align, head, out: Path, run: RunState, frame: str):
     (:func:`recon.geometry.hair_geometry`, fit frame), written to
     ``out/geometry/`` (``lines.ply`` and ``volume.npz`` in the export
     ``frame``) and checkpointed; a finished stage is read back."""
-    from recon.geometry import HairGeometry, hair_geometry
+    from recon.geometry import HairGeometry, hair_geometry, view_agreement
     from recon.geometry.files import export_matrix, save_volume, to_frame, write_lines
     from recon.geometry.volume import Volume
 
@@ -147,9 +147,12 @@ def geometry(views, orients, align, head, out: Path, run: RunState, frame: str):
         volume = Volume(saved["occupied"].bool().numpy(), saved["origin"].double().numpy(),
                         float(saved["voxel"][0]))  # fmt: skip
         photo = saved.get("photo", torch.full((len(saved["points"]),), float("nan")))
+        agreement = saved.get("view_agreement")  # absent from a checkpoint made before it
+        if agreement is None or agreement.shape != (len(views),) or not agreement.isfinite().all():
+            agreement = torch.from_numpy(view_agreement(views, align, head, volume))
         return HairGeometry(saved["points"].numpy(), saved["tangents"].numpy(),
                             saved["confidence"].numpy(), saved["inliers"].numpy(),
-                            photo.numpy(), volume)  # fmt: skip
+                            photo.numpy(), volume, agreement.double().numpy())  # fmt: skip
     geo = hair_geometry(views, orients, align, head, progress=lambda m: run.log(f"[geometry] {m}"))
     folder = Path(out) / "geometry"
     folder.mkdir(parents=True, exist_ok=True)
@@ -163,6 +166,7 @@ def geometry(views, orients, align, head, out: Path, run: RunState, frame: str):
         "occupied": torch.from_numpy(geo.volume.occupied.astype(np.uint8)),
         "origin": torch.from_numpy(np.asarray(geo.volume.origin, np.float64)),
         "voxel": torch.tensor([geo.volume.voxel], dtype=torch.float64),
+        "view_agreement": torch.from_numpy(np.asarray(geo.view_agreement, np.float64)),
     })  # fmt: skip
     return geo
 
@@ -206,17 +210,27 @@ def view_maps(
 
 
 def objective(views, orients, align, head, cfg: FitConfig, device="cpu",
-              geometry=None) -> Objective:  # fmt: skip
+              geometry=None, agreement=None) -> Objective:  # fmt: skip
     """The fit's :class:`recon.objective.Objective` over ``views``, with the 3D
-    terms of ``geometry`` (a :class:`recon.geometry.HairGeometry`) when given."""
+    terms of ``geometry`` (a :class:`recon.geometry.HairGeometry`) when given.
+
+    With ``agreement (V,)`` (:attr:`recon.geometry.HairGeometry.view_agreement`)
+    and ``--view-weights agreement`` (the default) the views are weighted by how well their masks agree with the others
+    (:func:`recon.losses.robust_weights` of ``1 - agreement``), once: a view
+    where the groom is still wrong keeps its pull. Without it, by their losses."""
     from recon.geometry.field import GeometryTerms
+    from recon.losses import robust_weights
 
     maps = view_maps(views, orients, align, head, cfg.objective, cfg.run.seed, device)
     scale = torch.as_tensor(align.per_axis_scale, dtype=torch.float32, device=device)
     weights = cfg.objective.line_weight, cfg.objective.volume_weight
     # without weight the terms would only cost time (the geometry may still serve --grow)
     terms = None if geometry is None or not any(weights) else GeometryTerms(geometry, device=device)
-    return Objective(maps, scale, head.sdf.to(device), cfg.objective, terms)
+    view_weights = None
+    if agreement is not None and cfg.objective.view_weights == "agreement":
+        disagreement = 1.0 - torch.as_tensor(np.asarray(agreement, np.float64)).clamp(0.0, 1.0)
+        view_weights = robust_weights(disagreement).float().to(device)
+    return Objective(maps, scale, head.sdf.to(device), cfg.objective, terms, view_weights)
 
 
 # ----------------------------------------------------------------------------- (2) hairstyle

@@ -23,9 +23,16 @@ from prior import GroomfitError
 from recon.geometry.fusion import consistent, depth_map
 from recon.geometry.lines import LineViews, RaySearch, fuse, line_points
 from recon.geometry.photo import PhotoView, neighbours
-from recon.geometry.volume import ViewData, Volume, hair_volume, surface_depth, surface_voxels
+from recon.geometry.volume import (
+    ViewData,
+    Volume,
+    hair_volume,
+    mask_agreement,
+    surface_depth,
+    surface_voxels,
+)
 
-__all__ = ["DEPTH_CUES", "GeometryConfig", "HairGeometry", "hair_geometry"]
+__all__ = ["DEPTH_CUES", "GeometryConfig", "HairGeometry", "hair_geometry", "view_agreement"]
 
 DEPTH_CUES = ("photo", "orientation")
 
@@ -135,6 +142,9 @@ class HairGeometry:
         inliers: ``(N,)`` int views that agree on each point.
         photo: ``(N,)`` float32 photo score (mean NCC; NaN for the orientation cue).
         volume: the hair :class:`recon.geometry.volume.Volume`.
+        view_agreement: ``(V,)`` float64 in [0, 1], how well each view's mask
+            agrees with the other views
+            (:func:`recon.geometry.volume.mask_agreement`); None when unknown.
     """
 
     points: np.ndarray
@@ -143,6 +153,7 @@ class HairGeometry:
     inliers: np.ndarray
     photo: np.ndarray
     volume: Volume
+    view_agreement: np.ndarray | None = None
 
 
 def _box(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -164,6 +175,30 @@ def _confirmed(found: list[tuple], cams, cfg: GeometryConfig) -> list[tuple]:
     return out
 
 
+def _view_data(views, alignment, head) -> tuple[list, list[ViewData], np.ndarray]:
+    """The views' cameras and :class:`ViewData` in the fit frame, and the
+    scaled head's ``(N, 3)`` vertices."""
+    from recon.project import head_depth
+
+    cams = alignment.head_frame_cameras([v.camera for v in views])
+    verts = np.asarray(head.mesh.vertices) * np.asarray(alignment.per_axis_scale, np.float64)
+    faces = torch.from_numpy(np.asarray(head.mesh.faces))
+    data = [
+        ViewData.build(c, v.mask, head_depth(c, torch.from_numpy(verts), faces).numpy())
+        for c, v in zip(cams, views, strict=True)
+    ]
+    return cams, data, verts
+
+
+def view_agreement(views, alignment, head, volume: Volume) -> np.ndarray:
+    """``(V,)`` :func:`recon.geometry.volume.mask_agreement` of ``views`` (as
+    for :func:`hair_geometry`) with the hair ``volume`` carved from them."""
+    _, data, _ = _view_data(views, alignment, head)
+    surface = surface_voxels(volume)
+    hull = [surface_depth(volume, d.camera, surface) for d in data]
+    return mask_agreement(data, hull, volume.voxel)
+
+
 def hair_geometry(views, orients, alignment, head, config: GeometryConfig | None = None,
                   progress=None) -> HairGeometry:  # fmt: skip
     """The hair volume and the line field of a capture.
@@ -181,23 +216,14 @@ def hair_geometry(views, orients, alignment, head, config: GeometryConfig | None
     Returns:
         the :class:`HairGeometry` in the fit frame.
     """
-    from recon.project import head_depth
-
     cfg = config or GeometryConfig()
     say = progress or (lambda message: None)
     if len(views) != len(orients):
         raise GroomfitError(f"geometry: {len(views)} views but {len(orients)} orientation maps")
     if len(views) < cfg.min_inliers:
         raise GroomfitError(f"geometry: {len(views)} views; at least {cfg.min_inliers} needed")
-    cams = alignment.head_frame_cameras([v.camera for v in views])
-    scale = np.asarray(alignment.per_axis_scale, dtype=np.float64)
-    verts = np.asarray(head.mesh.vertices) * scale
-    faces = torch.from_numpy(np.asarray(head.mesh.faces))
-    data = [
-        ViewData.build(c, v.mask, head_depth(c, torch.from_numpy(verts), faces).numpy())
-        for c, v in zip(cams, views, strict=True)
-    ]
-    scale_t = torch.as_tensor(scale, dtype=torch.float32)
+    cams, data, verts = _view_data(views, alignment, head)
+    scale_t = torch.as_tensor(alignment.per_axis_scale, dtype=torch.float32)
 
     def inside_head(points: torch.Tensor) -> torch.Tensor:
         return head.sdf(points / scale_t) < 0
@@ -206,9 +232,12 @@ def hair_geometry(views, orients, alignment, head, config: GeometryConfig | None
     volume = hair_volume(data, _box(verts), voxel, cfg.k, cfg.min_views, inside_head)
     say(f"volume: {int(volume.occupied.sum())} voxels of {cfg.voxel_mm:g} mm")
     surface = surface_voxels(volume)
+    hull = [surface_depth(volume, d.camera, surface) for d in data]
+    agreement = mask_agreement(data, hull, voxel)
+    say("masks against the hull (IoU): " + " ".join(f"{a:.2f}" for a in agreement))
     lviews = [
-        LineViews.build(d, theta, conf, surface_depth(volume, d.camera, surface))
-        for d, (theta, conf) in zip(data, orients, strict=True)
+        LineViews.build(d, theta, conf, depth)
+        for d, (theta, conf), depth in zip(data, orients, hull, strict=True)
     ]
     photos = None
     if cfg.depth_cue == "photo":
@@ -244,4 +273,5 @@ def hair_geometry(views, orients, alignment, head, config: GeometryConfig | None
         inl[keep].numpy(),
         photo[keep].numpy().astype(np.float32),
         volume,
+        agreement,
     )

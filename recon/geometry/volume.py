@@ -29,6 +29,7 @@ __all__ = [
     "ViewData",
     "carve",
     "hair_volume",
+    "mask_agreement",
     "splat_depth",
     "surface_depth",
     "surface_voxels",
@@ -220,3 +221,29 @@ def splat_depth(centres: np.ndarray, half: float, camera: Camera) -> np.ndarray:
             pix, inside = _pixels(shifted, h, w)
             depth.scatter_reduce_(0, pix[inside], front[near][inside], "amin")
     return depth.reshape(h, w).numpy()
+
+
+def mask_agreement(
+    views: list[ViewData], hull_depths: list[np.ndarray], voxel: float
+) -> np.ndarray:
+    """``(V,)`` how well each view's hair mask agrees with the others: the IoU
+    of the mask and the hull's silhouette in that view, the hull being the
+    volume carved by every view (:func:`carve`) and its silhouette the pixels
+    where its first surface (``hull_depths``, :func:`surface_depth`) is in
+    front of the head (behind it the mask cannot show hair).
+
+    A mask that the other views contradict -- a wrong mask, a bumped camera --
+    scores far below the rest: ``k`` lets the hull keep what it leaves out,
+    and the others carve away what it adds. A correct mask scores below 1 only
+    where the hull is fatter than the hair (its concavities), alike in every
+    view."""
+    if len(views) != len(hull_depths):
+        raise GroomfitError(f"{len(views)} views but {len(hull_depths)} hull depth maps")
+    out = np.zeros(len(views))
+    for i, (view, depth) in enumerate(zip(views, hull_depths, strict=True)):
+        if depth.shape != view.mask.shape:
+            raise GroomfitError(f"view {i}: hull depth {depth.shape}, mask {view.mask.shape}")
+        silhouette = np.isfinite(depth) & (depth < view.head_depth + voxel)
+        union = int((silhouette | view.mask).sum())
+        out[i] = (silhouette & view.mask).sum() / union if union else 0.0
+    return out

@@ -77,6 +77,7 @@ def test_to_dict_round_trips_through_json_types():
         ({"outside_weight": -0.1}, "outside-weight"),
         ({"anchor_weight": float("nan")}, "anchor-weight"),
         ({"candidate_coverage_weight": -1.0}, "candidate-coverage-weight"),
+        ({"view_weights": "median"}, "view weights must be one of agreement, loss"),
         ({"candidates": -1}, "candidates"),
         ({"hairstyle_steps": -2}, "hairstyle-steps"),
         ({"lr_strands": -1.0}, "lr-strands"),

@@ -12,7 +12,7 @@ from recon.distortion import project
 from recon.geometry import GeometryConfig
 from recon.geometry.files import load_volume, read_lines, save_volume, to_frame, write_lines
 from recon.geometry.lines import fit_tangents, plane_normals
-from recon.geometry.volume import ViewData, Volume, carve, surface_depth
+from recon.geometry.volume import ViewData, Volume, carve, mask_agreement, surface_depth
 
 
 def _observed_planes(cams, points, tangents, wrong=()):
@@ -83,6 +83,29 @@ def test_carving_tolerates_one_wrong_mask_with_k1(k):
         assert np.quantile(far, 0.95) < radius + 0.012 and far.max() < radius + 0.03
     else:
         assert kept == 0.0
+
+
+def test_mask_agreement_singles_out_a_wrong_mask_and_a_bumped_camera():
+    cams = orbit_cameras(12, 64, target=(0.0, 0.0, 0.0))
+    centre, radius = np.zeros(3), 0.05
+    views = _ball_views(cams, centre, radius)
+    # view 3: the mask of another object (a ball 4 cm aside in that view); view 7:
+    # its camera bumped, so the true ball's mask sits 6 px off
+    right = np.asarray(cams[3].R, np.float64)[0]
+    aside = _ball_views([cams[3]], centre + 0.04 * right, radius)[0]
+    views[3] = ViewData.build(cams[3], aside.mask, views[3].head_depth)
+    views[7] = ViewData.build(cams[7], np.roll(views[7].mask, 6, axis=1), views[7].head_depth)
+    vol = carve(views, -np.full(3, 0.1), np.full(3, 0.1), 0.004, 2, 2, _none_inside)
+    hull = [surface_depth(vol, v.camera) for v in views]
+    a = mask_agreement(views, hull, vol.voxel)
+    good = np.delete(a, [3, 7])
+    assert good.min() > 0.65  # below 1: the hull of 12 views is fatter than the ball
+    assert max(a[3], a[7]) < 0.6 * np.median(good)
+    # a head in front of the hull hides it: the mask cannot show that hair
+    hidden = ViewData.build(cams[0], views[0].mask, np.zeros((64, 64), np.float32))
+    assert mask_agreement([hidden], hull[:1], vol.voxel)[0] == 0.0
+    with pytest.raises(GroomfitError, match="hull depth"):
+        mask_agreement(views, hull[:2], vol.voxel)
 
 
 def test_surface_depth_of_a_ball():

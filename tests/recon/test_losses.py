@@ -14,6 +14,7 @@ from recon.losses import (
     outside_loss,
     penetration_loss,
     robust_view_mean,
+    robust_weights,
 )
 
 
@@ -115,3 +116,26 @@ def test_robust_view_mean_downweights_outlier_views():
     assert losses.grad[-1] < losses.grad[0]
     with pytest.raises(ValueError):
         robust_view_mean(torch.zeros(0))
+
+
+def test_robust_view_mean_with_fixed_weights():
+    losses = torch.tensor([0.1, 0.12, 0.11, 2.0], dtype=torch.float64, requires_grad=True)
+    w = torch.tensor([1.0, 1.0, 0.5, 1.0], dtype=torch.float64)
+    mean, used = robust_view_mean(losses, weights=w)
+    # the far-off view keeps its full weight: its pull is its evidence's
+    assert float(mean) == pytest.approx((0.1 + 0.12 + 0.055 + 2.0) / 3.5)
+    assert torch.equal(used, w)
+    mean.backward()
+    assert torch.allclose(losses.grad, w / w.sum())
+    assert torch.autograd.gradcheck(lambda x: robust_view_mean(x, weights=w)[0], (losses,))
+    for bad in (torch.ones(3), torch.tensor([1.0, -1.0, 1.0, 1.0]), torch.zeros(4)):
+        with pytest.raises(ValueError, match="weights"):
+            robust_view_mean(losses, weights=bad)
+
+
+def test_robust_weights():
+    w = robust_weights(torch.tensor([0.1, 0.12, 0.1, 0.11, 0.6]))
+    assert float(w[:4].min()) > 0.85 and float(w[4]) < 0.25
+    assert torch.allclose(robust_weights(torch.zeros(3)), torch.ones(3))  # all perfect
+    with pytest.raises(ValueError):
+        robust_weights(torch.zeros(0))
