@@ -133,22 +133,26 @@ def robust_weights(badness: torch.Tensor, c: float = 3.0) -> torch.Tensor:
 
 
 def robust_view_mean(
-    losses: torch.Tensor, c: float = 3.0, weights: torch.Tensor | None = None
+    losses: torch.Tensor, c: float = 3.0, trust: torch.Tensor | None = None
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Combine per-view losses ``(V,)`` with ``weights (V,)``, by default
-    :func:`robust_weights` of the losses themselves (held constant for the
-    gradient): views far worse than the median -- a wrong mask, a perturbed
-    camera -- count less instead of dragging the groom. Fixed ``weights``
-    (e.g. from how well each mask agrees with the other views,
-    :func:`recon.geometry.volume.mask_agreement`) leave a view's pull on the
-    groom to its evidence, not to how wrong the groom still is there.
+    """Combine per-view losses ``(V,)`` with weights ``w = robust_weights(losses)``
+    (held constant for the gradient): views far worse than the median -- a
+    wrong mask, a perturbed camera -- count less instead of dragging the groom.
+
+    But a view can also be far worse because the groom is still wrong there,
+    and then it is the view to listen to. ``trust (V,)`` in [0, 1] says how far
+    each view's mask agrees with the others (:func:`recon.stages.objective`:
+    :func:`robust_weights` of ``1 -`` :func:`recon.geometry.volume.mask_agreement`);
+    the loss may discount a view only as far as the others contradict it:
+    ``w ** (1 - trust)``, 1 for a fully trusted view however high its loss,
+    the loss's weight for a view the others reject.
     Returns ``(weighted mean, weights (V,))``."""
     if losses.ndim != 1 or len(losses) == 0:
         raise ValueError("losses must be a non-empty (V,) tensor")
-    if weights is None:
-        w = robust_weights(losses.detach(), c)
-    else:
-        w = torch.as_tensor(weights, dtype=losses.dtype, device=losses.device)
-        if w.shape != losses.shape or not bool((w >= 0).all()) or float(w.sum()) <= 0:
-            raise ValueError(f"weights must be ({len(losses)},), non-negative, not all 0")
+    w = robust_weights(losses.detach(), c)
+    if trust is not None:
+        t = torch.as_tensor(trust, dtype=losses.dtype, device=losses.device)
+        if t.shape != losses.shape or not bool(((t >= 0) & (t <= 1)).all()):
+            raise ValueError(f"trust must be ({len(losses)},) in [0, 1]")
+        w = w ** (1.0 - t)
     return (w * losses).sum() / w.sum(), w

@@ -95,25 +95,23 @@ class Objective:
         cfg: weights and sampling.
         geometry: the capture's :class:`recon.geometry.field.GeometryTerms`
             (fitting frame), or None for the 2D terms alone.
-        view_weights: ``(V,)`` fixed weights of the views' image losses (e.g.
-            from how well each mask agrees with the others,
-            :func:`recon.stages.objective`), or None: weights from the losses
-            themselves (:func:`recon.losses.robust_view_mean`).
+        view_trust: ``(V,)`` in [0, 1], how far each view's mask agrees with
+            the others (:func:`recon.stages.objective`): a view's loss may
+            discount it only as far as the others contradict it
+            (:func:`recon.losses.robust_view_mean`); None: by its loss alone.
     """
 
     def __init__(
         self, views: list[ViewMaps], scale: torch.Tensor, sdf, cfg: ObjectiveConfig,
-        geometry=None, view_weights: torch.Tensor | None = None,
+        geometry=None, view_trust: torch.Tensor | None = None,
     ) -> None:  # fmt: skip
         self.views, self.scale, self.sdf, self.cfg = views, scale, sdf, cfg
         self.geometry = geometry
-        if view_weights is not None:
-            view_weights = torch.as_tensor(view_weights, dtype=torch.float32)
-            if view_weights.shape != (len(views),):
-                raise GroomfitError(
-                    f"{len(views)} views but {tuple(view_weights.shape)} view weights"
-                )
-        self.view_weights = view_weights
+        if view_trust is not None:
+            view_trust = torch.as_tensor(view_trust, dtype=torch.float32)
+            if view_trust.shape != (len(views),):
+                raise GroomfitError(f"{len(views)} views but {tuple(view_trust.shape)} view trusts")
+        self.view_trust = view_trust
         self._interp: tuple[bytes, BilinearGuides] | None = None
         self.index = torch.arange(0, 100, cfg.point_stride)
         if self.index[-1] != 99:
@@ -122,9 +120,9 @@ class Objective:
     def with_views(self, index) -> Objective:
         """The same objective on the views ``index`` (a sequence of ints) alone."""
         index = list(index)
-        weights = None if self.view_weights is None else self.view_weights[index]
+        trust = None if self.view_trust is None else self.view_trust[index]
         return Objective([self.views[i] for i in index], self.scale, self.sdf, self.cfg,
-                         self.geometry, weights)  # fmt: skip
+                         self.geometry, trust)  # fmt: skip
 
     def view_terms(self, pts: torch.Tensor, view: ViewMaps) -> dict[str, torch.Tensor]:
         """Loss terms of one view for ``pts (n, l, 3)`` in the fitting frame."""
@@ -181,7 +179,7 @@ class Objective:
             for k in sums:
                 sums[k] += float(t[k].detach()) / len(self.views)
         losses = torch.stack(per_view)
-        image, weights = robust_view_mean(losses, weights=self.view_weights)
+        image, weights = robust_view_mean(losses, trust=self.view_trust)
         pen = penetration_loss(self.sdf(pts[:, 1:].reshape(-1, 3)))
         total = image + cfg.penetration_weight * pen
         terms = dict(sums, image=float(image.detach()), penetration=float(pen.detach()))

@@ -215,9 +215,11 @@ def objective(views, orients, align, head, cfg: FitConfig, device="cpu",
     terms of ``geometry`` (a :class:`recon.geometry.HairGeometry`) when given.
 
     With ``agreement (V,)`` (:attr:`recon.geometry.HairGeometry.view_agreement`)
-    and ``--view-weights agreement`` (the default) the views are weighted by how well their masks agree with the others
-    (:func:`recon.losses.robust_weights` of ``1 - agreement``), once: a view
-    where the groom is still wrong keeps its pull. Without it, by their losses."""
+    and ``--view-weights agreement`` (the default) a view's loss may discount
+    it only as far as its mask disagrees with the others (trust: robust
+    weights of ``1 - agreement``, :func:`recon.losses.robust_view_mean`): a
+    view where the groom is still wrong keeps its pull. Without it, the
+    losses alone weight the views."""
     from recon.geometry.field import GeometryTerms
     from recon.losses import robust_weights
 
@@ -226,11 +228,11 @@ def objective(views, orients, align, head, cfg: FitConfig, device="cpu",
     weights = cfg.objective.line_weight, cfg.objective.volume_weight
     # without weight the terms would only cost time (the geometry may still serve --grow)
     terms = None if geometry is None or not any(weights) else GeometryTerms(geometry, device=device)
-    view_weights = None
+    trust = None
     if agreement is not None and cfg.objective.view_weights == "agreement":
         disagreement = 1.0 - torch.as_tensor(np.asarray(agreement, np.float64)).clamp(0.0, 1.0)
-        view_weights = robust_weights(disagreement).float().to(device)
-    return Objective(maps, scale, head.sdf.to(device), cfg.objective, terms, view_weights)
+        trust = robust_weights(disagreement).float().to(device)
+    return Objective(maps, scale, head.sdf.to(device), cfg.objective, terms, trust)
 
 
 # ----------------------------------------------------------------------------- (2) hairstyle

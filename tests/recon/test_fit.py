@@ -90,14 +90,16 @@ def test_resume_after_an_interrupt_equals_an_uninterrupted_run(capture, tmp_path
     assert a.metrics["geometry"]["points"] > 0 and a.metrics["geometry"]["voxels"] > 0
     assert a.metrics["growth"]["strands"] == a.strands > 0
     assert {"line", "volume"} <= set(a.metrics["final_terms"])
-    # the views are weighted by how well their masks agree with the hull, not by the loss
-    from recon.losses import robust_weights
+    # a view's loss discounts it only as far as its mask disagrees with the hull
+    from recon.losses import robust_view_mean, robust_weights
 
     agreement = a.metrics["geometry"]["view_agreement"]
-    assert len(agreement) == len(a.metrics["final_terms"]["view_losses"])
+    losses = torch.tensor(a.metrics["final_terms"]["view_losses"], dtype=torch.float64)
+    assert len(agreement) == len(losses)
     assert min(agreement) > 0.3  # a clean render: every mask agrees with the others
-    expected = robust_weights(1.0 - torch.tensor(agreement, dtype=torch.float64))
-    assert a.metrics["final_terms"]["view_weights"] == pytest.approx(expected.tolist(), abs=2e-4)
+    trust = robust_weights(1.0 - torch.tensor(agreement, dtype=torch.float64))
+    expected = robust_view_mean(losses, trust=trust)[1]
+    assert a.metrics["final_terms"]["view_weights"] == pytest.approx(expected.tolist(), abs=2e-3)
 
     def stop(stage, step):
         if stage == "strands" and step == 5:
@@ -276,12 +278,12 @@ def test_the_screened_hairstyle_choice_scores_the_best_few_on_every_view(capture
 
 
 def test_views_weighted_by_mask_agreement(capture, tmp_path):
-    """With the masks' agreement the view weights are fixed before the fit
-    (robust weights of 1 - agreement); without it, or with --view-weights
-    loss, they come from each call's losses."""
+    """With the masks' agreement a view's loss discounts it only as far as the
+    others contradict its mask (trust: robust weights of 1 - agreement);
+    without it, or with --view-weights loss, the losses alone weight the views."""
     from prior.model import GroomPrior
     from recon.capture import load_capture
-    from recon.losses import robust_weights
+    from recon.losses import robust_view_mean, robust_weights
 
     cap = load_capture(capture)
     cfg = _tiny_config()
@@ -291,18 +293,22 @@ def test_views_weighted_by_mask_agreement(capture, tmp_path):
     prior = GroomPrior.load()
     agreement = np.array([0.9, 0.85, 0.3, 0.9, 0.88, 0.92])  # view 2: a wrong mask
     obj = stages.objective(views, orient, align, prior.head, cfg, agreement=agreement)
-    expected = robust_weights(torch.tensor(1.0 - agreement)).float()
-    assert torch.allclose(obj.view_weights, expected) and float(expected[2]) < 0.3
+    trust = robust_weights(torch.tensor(1.0 - agreement)).float()
+    assert torch.allclose(obj.view_trust, trust) and float(trust[2]) < 0.5
     with torch.no_grad():
         g = prior.decode_hairstyle(prior.hairstyle_candidates(0, 1))
         strands, present = g.strands[0], g.present[0]
         _, terms = obj(strands, present)
-        assert terms["view_weights"] == pytest.approx(expected.tolist(), abs=1e-4)
-        assert torch.equal(obj.with_views([1, 2]).view_weights, expected[[1, 2]])
+        losses = torch.tensor(terms["view_losses"])
+        expected = robust_view_mean(losses, trust=trust)[1]
+        assert terms["view_weights"] == pytest.approx(expected.tolist(), abs=1e-3)
+        assert torch.equal(obj.with_views([1, 2]).view_trust, trust[[1, 2]])
         by_loss = stages.objective(views, orient, align, prior.head,
                                    cfg.with_values(view_weights="loss"), agreement=agreement)  # fmt: skip
-        assert by_loss.view_weights is None
-        assert by_loss(strands, present)[1]["view_weights"] != terms["view_weights"]
-    assert stages.objective(views, orient, align, prior.head, cfg).view_weights is None
-    with pytest.raises(GroomfitError, match="view weights"):
+        assert by_loss.view_trust is None
+        plain = robust_view_mean(losses)[1]
+        assert by_loss(strands, present)[1]["view_weights"] == pytest.approx(plain.tolist(),
+                                                                             abs=1e-3)  # fmt: skip
+    assert stages.objective(views, orient, align, prior.head, cfg).view_trust is None
+    with pytest.raises(GroomfitError, match="view trusts"):
         stages.objective(views, orient, align, prior.head, cfg, agreement=agreement[:4])

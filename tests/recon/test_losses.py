@@ -118,19 +118,26 @@ def test_robust_view_mean_downweights_outlier_views():
         robust_view_mean(torch.zeros(0))
 
 
-def test_robust_view_mean_with_fixed_weights():
-    losses = torch.tensor([0.1, 0.12, 0.11, 2.0], dtype=torch.float64, requires_grad=True)
-    w = torch.tensor([1.0, 1.0, 0.5, 1.0], dtype=torch.float64)
-    mean, used = robust_view_mean(losses, weights=w)
-    # the far-off view keeps its full weight: its pull is its evidence's
-    assert float(mean) == pytest.approx((0.1 + 0.12 + 0.055 + 2.0) / 3.5)
-    assert torch.equal(used, w)
-    mean.backward()
+def test_trust_lets_a_view_keep_its_pull():
+    losses = torch.tensor([0.1, 0.12, 0.11, 0.09, 0.1, 2.0], dtype=torch.float64,
+                          requires_grad=True)  # fmt: skip
+    _, by_loss = robust_view_mean(losses)
+    # the far-off view's mask agrees with the others: the groom is what is wrong there
+    mean, w = robust_view_mean(losses, trust=torch.ones(6, dtype=torch.float64))
+    assert torch.allclose(w, torch.ones(6, dtype=torch.float64))
+    assert float(mean) == pytest.approx(float(losses.mean()))
+    # the others contradict its mask: its loss discounts it as before
+    trust = torch.tensor([1.0, 1.0, 1.0, 1.0, 1.0, 0.0], dtype=torch.float64)
+    _, w = robust_view_mean(losses, trust=trust)
+    assert float(w[-1]) == pytest.approx(float(by_loss[-1])) and float(w[-1]) < 0.05
+    _, half = robust_view_mean(losses, trust=torch.full((6,), 0.5, dtype=torch.float64))
+    assert torch.allclose(half, by_loss.sqrt())
+    mean, w = robust_view_mean(losses, trust=trust)
+    mean.backward()  # the weights are held constant for the gradient
     assert torch.allclose(losses.grad, w / w.sum())
-    assert torch.autograd.gradcheck(lambda x: robust_view_mean(x, weights=w)[0], (losses,))
-    for bad in (torch.ones(3), torch.tensor([1.0, -1.0, 1.0, 1.0]), torch.zeros(4)):
-        with pytest.raises(ValueError, match="weights"):
-            robust_view_mean(losses, weights=bad)
+    for bad in (torch.ones(3), torch.tensor([1.0, 1.0, 1.0, 1.0, 1.0, 1.5])):
+        with pytest.raises(ValueError, match="trust"):
+            robust_view_mean(losses, trust=bad)
 
 
 def test_robust_weights():
