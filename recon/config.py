@@ -147,9 +147,10 @@ class ObjectiveConfig:
     # a view where the groom is still wrong is not an outlier: weighting by the loss
     # let the fit give up the views that show where it is wrong (benchmarks/VIEW_WEIGHTS.md)
     view_weights: str = field(default="agreement", metadata=_help(
-        "how the views' image losses are weighted: 'agreement', by how well each mask agrees "
-        "with the hull carved from all of them (needs stage 1b; without it, as 'loss'), or "
-        "'loss', by each view's loss against the median", choices=VIEW_WEIGHTS))  # fmt: skip
+        "how the views' image losses are weighted: 'loss', down for a view whose loss is far "
+        "above the median; 'agreement', the same but only as far as the view's mask "
+        "disagrees with the hull carved from all masks (needs stage 1b; without it, as "
+        "'loss')", choices=VIEW_WEIGHTS))  # fmt: skip
     # off by default until it helps every bench scene (benchmarks/GEOMETRY_FIT.md)
     geometry: bool = field(default=False, metadata=_help(
         "stage 1b: the multi-view hair geometry (volume, 3D line field, out/geometry/) "
