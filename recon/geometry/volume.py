@@ -234,9 +234,10 @@ def mask_agreement(
 
     A mask that the other views contradict -- a wrong mask, a bumped camera --
     scores far below the rest: ``k`` lets the hull keep what it leaves out,
-    and the others carve away what it adds. A correct mask scores below 1 only
-    where the hull is fatter than the hair (its concavities), alike in every
-    view."""
+    and the others carve away what it adds. A correct mask scores below 1
+    where the hull is fatter than the hair (its concavities), by an amount
+    that varies from view to view (0.67-0.89 on the bench's harolongo, a
+    wrong mask 0.41: ``benchmarks/VIEW_WEIGHTS.md``)."""
     if len(views) != len(hull_depths):
         raise GroomfitError(f"{len(views)} views but {len(hull_depths)} hull depth maps")
     out = np.zeros(len(views))
