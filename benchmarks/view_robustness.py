@@ -75,14 +75,14 @@ def corrupt(scene_dir: Path, out: Path, kind: str, bad: list[int], seed: int = 0
 def run(capture: Path, work: Path, mode: str, weights: str) -> dict:
     """Reconstruct ``capture`` into ``work`` and score it against its truth."""
     from prior.formats import read_curves
-    from prior.strands import Strands
+    from recon.bench.run import strands_100
     from recon.config import preset_config
     from recon.fit import reconstruct
     from recon.metrics.points import scores
 
     cfg = preset_config("fast", mode=mode, view_weights=weights, report=False)
     result = reconstruct(capture, work, cfg, overwrite=True, progress=False)
-    truth = Strands.from_curves(read_curves(capture / "gt" / "groom.ply"), 100).points
+    truth = strands_100(read_curves(capture / "gt" / "groom.ply"))  # as the bench scores
     s = scores(read_curves(result.paths["groom_data"]), truth, max_points=300_000)
     return {"f1": s["f1_3mm_30deg"], "precision": s["precision_3mm_30deg"],
             "recall": s["recall_3mm_30deg"], "chamfer_mm": s["chamfer_mm"],
