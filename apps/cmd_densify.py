@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from pathlib import Path
@@ -10,7 +11,7 @@ from pathlib import Path
 def add_refine_flags(p, seed: bool = True, method: str | None = None) -> None:
     """The upsampling and refinement flags, shared with ``groomfit sample --densify``
     and ``groomfit reconstruct`` (``method``: its default, else ``DEFAULT_METHOD``)."""
-    from prior.densify import DEFAULT_METHOD, METHODS
+    from prior.densify import DEFAULT_METHOD, DETAIL_SIGMA, METHODS
     from prior.refine import RefineConfig
 
     d = RefineConfig()
@@ -40,6 +41,15 @@ def add_refine_flags(p, seed: bool = True, method: str | None = None) -> None:
         action="store_true",
         help="do not lift each transported guide copy to its guide's height above the "
         "scalp (the default lift keeps scalp-hugging styles such as buns out of the head)",
+    )
+    p.add_argument(
+        "--detail-sigma",
+        type=float,
+        default=DETAIL_SIGMA,
+        metavar="M",
+        help="keep the guides' curls and waves: blend their shapes smoothed over this arc "
+        "length (m) and copy the rest from the strongest neighbour; 0 blends whole strands "
+        f"(default {DETAIL_SIGMA})",
     )
     p.add_argument(
         "--wisps",
@@ -135,9 +145,12 @@ def config_from_args(args):
     """The validated :class:`prior.refine.RefineConfig` of the flags (raises
     :class:`GroomfitError` on a bad value, before any work is done); also
     resolves ``args.method`` and checks the upsampler weights it needs."""
+    from prior import GroomfitError
     from prior.refine import RefineConfig
 
     args.method = upsample_method(args)
+    if not (math.isfinite(args.detail_sigma) and args.detail_sigma >= 0):
+        raise GroomfitError(f"--detail-sigma must be >= 0, not {args.detail_sigma}")
     if args.method == "neural":
         from prior.upsampler import shipped_upsampler
 
@@ -160,7 +173,8 @@ def densify(gmap, args, cfg, head=None) -> tuple:
 
     t = time.perf_counter()
     dense = upsample(gmap.strands, gmap.present, method=args.method, frame=args.frame,
-                     keep_clearance=not args.no_lift, head=head)  # fmt: skip
+                     keep_clearance=not args.no_lift, head=head,
+                     detail_sigma=args.detail_sigma)  # fmt: skip
     up_s = time.perf_counter() - t
     _log(f"upsample ({args.method}): {int(gmap.present.sum())} guides -> {len(dense)} strands "
          f"in {up_s:.1f} s")  # fmt: skip

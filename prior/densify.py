@@ -50,6 +50,23 @@ Clearance (``keep_clearance=True``, the default)
     after them, the App. C correction handle. ``benchmarks/DENSIFY.md``
     measures both settings.
 
+Detail (``detail_sigma``, :data:`DETAIL_SIGMA` in the product path)
+    Neighbouring guides rarely share the phase of their curls and waves, so
+    a blend of them cancels the detail: four curly guides average to a
+    smooth strand (short_curly's truth guides densified bilinearly score F1
+    0.919 at 3 mm / 30 deg, their nearest copies 0.962). With
+    ``detail_sigma > 0`` each guide is split into its smooth shape (a
+    Gaussian along the arc length, ``sigma`` metres, :func:`strand_detail`)
+    and its detail (the rest); the dense strand blends the smooth shapes as
+    before and takes the detail of its strongest neighbour whole. Where
+    neighbours agree the two are the same, where the weights are one-hot
+    (``nearest``) nothing changes. :func:`upsample` and :func:`combine`
+    default to 0 (the paper's baselines as defined);
+    :func:`prior.protocol.densify_guides` and the reconstruction use
+    :data:`DETAIL_SIGMA`. The detail is transported with the rotation of
+    its guide (not lifted: the penetration correction of :mod:`prior.refine`
+    follows).
+
 Missing and bald guides
     Neighbours off the guide scalp mask (or off the grid) are excluded and the
     bilinear weights renormalised over the on-scalp ones (:mod:`prior.guide_grid`).
@@ -94,6 +111,11 @@ CLEARANCE_CAP = 0.005
 LIFT_STEPS = 3
 """Gradient steps of the clearance lift (each closes most of what is left)."""
 
+DETAIL_SIGMA = 0.01
+"""Arc-length sigma (m) below which a guide's shape is detail that blends do not
+average (module docstring): a 1 cm Gaussian keeps the flow of a strand (tens of cm)
+and removes curls and waves of a few cm."""
+
 
 def minimal_rotations(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """``(..., 3, 3)`` rotations taking unit vectors ``a (..., 3)`` to ``b (..., 3)``
@@ -107,6 +129,36 @@ def minimal_rotations(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     ).reshape(*v.shape[:-1], 3, 3)
     eye = torch.eye(3, dtype=a.dtype, device=a.device)
     return eye + vx + vx @ vx / (1.0 + c)[..., None, None]
+
+
+def strand_detail(x: torch.Tensor, sigma: float) -> torch.Tensor:
+    """The detail of root-relative strands: ``x`` minus its Gaussian smoothing
+    along the arc length.
+
+    Args:
+        x: ``(T, L, 3)`` strands relative to their roots (``x[:, 0] = 0``), metres.
+        sigma: the Gaussian's sigma along the strand, metres (> 0); each strand
+            converts it to points by its own mean segment length.
+
+    Returns:
+        ``(T, L, 3)`` detail, zero at the root: the smoothing extends a strand
+        by its point reflections through the root and through the tip, so
+        that the smooth curve keeps both and a straight strand has no detail.
+    """
+    if x.ndim != 3 or x.shape[-1] != 3 or x.shape[1] < 2:
+        raise ValueError(f"x must be (T, L >= 2, 3), got {tuple(x.shape)}")
+    if not sigma > 0:
+        raise ValueError(f"sigma must be > 0, got {sigma}")
+    length = x.shape[1]
+    seg = (x[:, 1:] - x[:, :-1]).norm(dim=-1).mean(1).clamp(min=1e-9)  # (T,)
+    s = (sigma / seg).clamp(min=1e-3)[:, None, None]  # sigma in points
+    tip = x[:, -1:]
+    ext = torch.cat([-x.flip(1)[:, :-1], x, 2 * tip - x.flip(1)[:, 1:]], 1)  # (T, 3L - 2, 3)
+    i = torch.arange(length, dtype=x.dtype, device=x.device)
+    j = torch.arange(-(length - 1), 2 * length - 1, dtype=x.dtype, device=x.device)
+    w = torch.exp(-0.5 * ((i[:, None] - j[None]) / s).square())  # (T, L, 3L - 2)
+    low = torch.einsum("tlj,tjc->tlc", w / w.sum(-1, keepdim=True), ext)
+    return (x - low) * (i > 0)[None, :, None]  # the root's detail is 0 up to rounding
 
 
 def _bald_texels(present: torch.Tensor, nb: Neighbours, method: str, threshold: float):
@@ -192,8 +244,11 @@ def _blend(
     frame: str,
     keep_clearance: bool = True,
     head: TemplateHead | None = None,
+    detail_sigma: float = 0.0,
 ) -> torch.Tensor:
-    """Dense strands ``(K, 100, 3)`` at the kept texels from per-texel weights ``(D, 5)``."""
+    """Dense strands ``(K, 100, 3)`` at the kept texels from per-texel weights ``(D, 5)``;
+    with ``detail_sigma`` > 0 the detail of the strongest neighbour replaces the
+    blend's (module docstring)."""
     if frame not in FRAMES:  # checked here too: a groom without strands never transports
         raise ValueError(f"frame must be one of {', '.join(FRAMES)}, not {frame!r}")
     head = head or template_head()
@@ -209,11 +264,22 @@ def _blend(
     floor = guide_clearance(gmap, head) if keep_clearance else None
     base = nb.roots[sel] + ROOT_OFFSET * nb.normals[sel]
     out = torch.empty(len(sel), NUM_POINTS, 3)
+    detail = None
+    if detail_sigma > 0 and len(gmap.strands):
+        g = gmap.strands.double()
+        detail = strand_detail(g - g[:, :1], detail_sigma).float()  # (T, 100, 3)
+        strongest = eff.argmax(1)
     for s in range(0, len(sel), 4096):
-        x = transported_neighbours(gmap, nb, sel[s : s + 4096], frame, floor, head)
-        out[s : s + 4096] = (
-            torch.einsum("ck,ckpi->cpi", eff[s : s + 4096], x) + base[s : s + 4096, None]
-        )
+        part = slice(s, s + 4096)
+        x = transported_neighbours(gmap, nb, sel[part], frame, floor, head)
+        out[part] = torch.einsum("ck,ckpi->cpi", eff[part], x) + base[part, None]
+        if detail is not None:
+            d = detail[idx[part]]  # (c, 4, 100, 3)
+            if frame == "scalp":
+                rot = minimal_rotations(nb.guide_normals[idx[part]], nb.normals[sel[part]][:, None])
+                d = torch.einsum("ckij,ckpj->ckpi", rot, d)
+            own = d[torch.arange(len(d)), strongest[part]]
+            out[part] += own - torch.einsum("ck,ckpi->cpi", eff[part], d)
     return out
 
 
@@ -249,6 +315,7 @@ def combine(
     bald: str = "bilinear",
     bald_threshold: float = 0.5,
     head: TemplateHead | None = None,
+    detail_sigma: float = 0.0,
 ) -> Strands | list[Strands]:
     """Dense strands from a 5-channel weight map (the neural upsampler's output).
 
@@ -269,6 +336,8 @@ def combine(
         bald: which rule makes a dense texel bald: ``"bilinear"`` (bald weight
             > ``bald_threshold``) or ``"nearest"`` (nearest neighbour bald).
         head: the template head (default: the shared one).
+        detail_sigma: > 0: blend the guides' smooth shapes and copy the
+            strongest neighbour's detail (metres; module docstring).
 
     Returns:
         :class:`Strands` ``(K, 100, 3)`` with ``root_uv``, one per non-bald
@@ -289,6 +358,7 @@ def combine(
                 bald=bald,
                 bald_threshold=bald_threshold,
                 head=head,
+                detail_sigma=detail_sigma,
             )  # fmt: skip
             for b in range(weights.shape[0])
         ]
@@ -300,7 +370,7 @@ def combine(
     gmap = guide_map(guides, present, texels, head)
     w5 = nb.gather(weights.detach().float().cpu()[None])[0]  # (D, 5)
     keep = ~_bald_texels(gmap.present, nb, bald, bald_threshold)
-    pts = _blend(w5, gmap, nb, keep, frame, keep_clearance, head)
+    pts = _blend(w5, gmap, nb, keep, frame, keep_clearance, head, detail_sigma)
     return Strands(pts, nb.uv[keep])
 
 
@@ -316,6 +386,7 @@ def upsample(
     bald_threshold: float = 0.5,
     head: TemplateHead | None = None,
     upsampler=None,
+    detail_sigma: float = 0.0,
 ) -> Strands:
     """Dense strands from guides.
 
@@ -334,6 +405,9 @@ def upsample(
         head: the template head (default: the shared one).
         upsampler: the :class:`prior.upsampler.Upsampler` of ``neural``
             (default: the shipped weights).
+        detail_sigma: > 0: blend the guides' smooth shapes and copy the
+            strongest neighbour's detail (metres; module docstring,
+            :data:`DETAIL_SIGMA`); 0: blend whole strands.
 
     Returns:
         :class:`Strands` ``(K, 100, 3)`` metres with ``root_uv``, one per
@@ -356,4 +430,5 @@ def upsample(
             w5[:, 4] = 1.0
     bald = "nearest" if method == "nearest" else "bilinear"
     keep = ~_bald_texels(gmap.present, nb, bald, bald_threshold)
-    return Strands(_blend(w5, gmap, nb, keep, frame, keep_clearance, head), nb.uv[keep])
+    pts = _blend(w5, gmap, nb, keep, frame, keep_clearance, head, detail_sigma)
+    return Strands(pts, nb.uv[keep])

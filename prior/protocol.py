@@ -137,7 +137,8 @@ class Prior(Protocol):
 
     def densify(self, guides: torch.Tensor, present: torch.Tensor, **options):
         """Guides ``(T, 100, 3)``, ``present (T,)`` -> ``(Strands, report)``: the dense
-        groom. ``options``: :func:`densify_guides`'s (method, frame, refine, progress)."""
+        groom. ``options``: :func:`densify_guides`'s (method, frame, detail_sigma, refine,
+        progress)."""
         ...
 
     def codes(
@@ -205,17 +206,22 @@ def densify_guides(
     *,
     method: str | None = None,
     frame: str = "scalp",
+    detail_sigma: float | None = None,
     refine=None,
     progress=None,
 ):
     """Guides ``(T, 100, 3)`` on the scalp texels -> the dense groom (~150K strands):
-    :func:`prior.densify.upsample` then :func:`prior.refine.refine`. Returns
-    ``(Strands, report)``. Priors share it: densification works on guide strands."""
-    from prior.densify import DEFAULT_METHOD, upsample
+    :func:`prior.densify.upsample` (keeping each strand's detail, ``detail_sigma``
+    metres, default :data:`prior.densify.DETAIL_SIGMA`; 0 blends whole strands)
+    then :func:`prior.refine.refine`. Returns ``(Strands, report)``. Priors share
+    it: densification works on guide strands."""
+    from prior.densify import DEFAULT_METHOD, DETAIL_SIGMA, upsample
     from prior.refine import RefineConfig
     from prior.refine import refine as run_refine
 
-    dense = upsample(guides.cpu(), present.cpu(), method=method or DEFAULT_METHOD, frame=frame)
+    sigma = DETAIL_SIGMA if detail_sigma is None else detail_sigma
+    dense = upsample(guides.cpu(), present.cpu(), method=method or DEFAULT_METHOD, frame=frame,
+                     detail_sigma=sigma)  # fmt: skip
     return run_refine(dense, refine or RefineConfig(), progress=progress)
 
 

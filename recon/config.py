@@ -27,7 +27,7 @@ from typing import NamedTuple
 import torch
 
 from prior import GroomfitError
-from prior.densify import FRAMES, METHODS
+from prior.densify import DETAIL_SIGMA, FRAMES, METHODS
 from prior.refine import RefineConfig
 
 VIEW_WEIGHTS = ("agreement", "loss")  # ObjectiveConfig.view_weights
@@ -228,12 +228,18 @@ class DensifyConfig:
     upsample_frame: str = field(default="scalp", metadata=_help(
         "interpolate guides transported along the scalp normals, or as plain "
         "root-relative displacements", flag="frame", choices=tuple(FRAMES)))  # fmt: skip
+    # a blend of guides whose curls differ in phase is a smooth strand (prior.densify)
+    detail_sigma: float = field(default=DETAIL_SIGMA, metadata=_help(
+        "keep the curls and waves of the guides: blend their shapes smoothed over this arc "
+        "length (m) and copy the rest from the strongest neighbour (0: blend whole strands)",
+        metavar="M"))  # fmt: skip
     refine: RefineConfig = field(default_factory=RefineConfig)
 
     def validate(self) -> DensifyConfig:
         if self.upsample not in METHODS or self.upsample_frame not in FRAMES:
             raise GroomfitError(f"upsample must be one of {', '.join(METHODS)} and its frame "
                                 f"one of {', '.join(FRAMES)}")  # fmt: skip
+        _nonnegative(self, "detail_sigma")
         self.refine.validate()
         return self
 

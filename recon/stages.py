@@ -386,7 +386,7 @@ def densify(prior, guides: torch.Tensor, present: torch.Tensor, cfg: DensifyConf
     run.log(f"[densify] {int(present.sum())} guides ({cfg.upsample})")
     return prior.densify(
         guides.cpu(), present.cpu(), method=cfg.upsample, frame=cfg.upsample_frame,
-        refine=cfg.refine,
+        detail_sigma=cfg.detail_sigma, refine=cfg.refine,
         progress=lambda s, sec, n: run.log(f"[densify] {s}: {n} strands, {sec:.1f} s"),
     )  # fmt: skip
 

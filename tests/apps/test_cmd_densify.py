@@ -66,6 +66,7 @@ def test_cli_densify_bad_input_exits_2(guide_file, tmp_path, capsys):
         ["densify", str(guide_file), "-o", out, "--duplicates", "0"],
         ["densify", str(guide_file), "-o", out, "--noise", "-1"],
         ["densify", str(guide_file), "-o", out, "--wisps", "-3"],
+        ["densify", str(guide_file), "-o", out, "--detail-sigma", "-0.01"],
         ["densify", str(guide_file), "-o", str(tmp_path / "x.txt")],
     ):
         assert cli(*argv) == 2, argv

@@ -193,3 +193,69 @@ def test_unknown_frame_is_refused(guide_roots):
     guides = roots[:, None] + normals[:, None] * torch.linspace(0, 0.05, 100)[None, :, None]
     with pytest.raises(ValueError, match="frame must be one of"):
         upsample(guides, frame="tangent")
+
+
+# ---------------------------------------------------------------- detail (curls, waves)
+
+
+def _turning(points: torch.Tensor) -> float:
+    """Mean angle (degrees) between successive segments of ``points (N, L, 3)``."""
+    t = points[:, 1:] - points[:, :-1]
+    t = t / t.norm(dim=-1, keepdim=True).clamp(min=1e-12)
+    return float(torch.rad2deg(torch.acos((t[:, 1:] * t[:, :-1]).sum(-1).clamp(-1, 1))).mean())
+
+
+def test_strand_detail_of_a_straight_strand_is_zero_and_of_a_ripple_the_ripple():
+    from prior.densify import strand_detail
+
+    s = torch.linspace(0, 0.2, 100, dtype=torch.float64)
+    straight = torch.stack([0.3 * s, 0.1 * s, -s], -1)[None]  # 0.2 m, not along an axis
+    assert strand_detail(straight, 0.01).abs().max() < 1e-12
+    ripple = 0.003 * torch.sin(2 * torch.pi * s / 0.02)  # 2 cm wavelength, 3 mm amplitude
+    wavy = straight.clone()
+    wavy[0, :, 0] += ripple
+    detail = strand_detail(wavy, 0.01)[0]
+    assert detail[0].abs().max() == 0  # the root never moves
+    # a 2 cm wave is nearly all detail at sigma 1 cm (the smoothing keeps
+    # exp(-2 pi^2 sigma^2 / lambda^2) = 0.7 % of it; sigma is in arc length, longer here)
+    assert torch.allclose(detail[5:-5, 0], ripple[5:-5], atol=0.15 * 0.003)
+    assert detail[:, 1:].abs().max() < 1e-4
+    # a 1 m bend is shape, not detail
+    slow = straight.clone()
+    slow[0, :, 0] += 0.05 * torch.sin(2 * torch.pi * s / 1.0)
+    assert strand_detail(slow, 0.01).abs().max() < 2e-4
+
+
+def test_strand_detail_checks_its_input():
+    from prior.densify import strand_detail
+
+    with pytest.raises(ValueError, match="x must be"):
+        strand_detail(torch.zeros(4, 100), 0.01)
+    with pytest.raises(ValueError, match="sigma"):
+        strand_detail(torch.zeros(4, 100, 3), 0.0)
+
+
+def test_detail_is_kept_where_neighbours_disagree_and_changes_nothing_where_they_agree(
+    nb, guide_roots
+):
+    from prior.synth import generate
+
+    roots, normals, _ = guide_roots
+    s = torch.linspace(0, 0.05, 100)
+    alike = roots[:, None] + normals[:, None] * s[None, :, None]  # no detail to lose
+    for method in ("nearest", "bilinear"):
+        a = upsample(alike, method=method, keep_clearance=False)
+        b = upsample(alike, method=method, keep_clearance=False, detail_sigma=0.01)
+        assert torch.allclose(a.points, b.points, atol=1e-5)
+    g = generate("short_curly", 1000, roots="guide")
+    guides = _turning(g.strands.points)
+    nearest = upsample(g.strands, method="nearest")
+    kept = upsample(g.strands, method="bilinear", detail_sigma=0.01)
+    whole = upsample(g.strands, method="bilinear")
+    # one-hot weights copy the whole strand either way
+    assert torch.allclose(nearest.points, upsample(g.strands, method="nearest",
+                                                   detail_sigma=0.01).points, atol=1e-5)  # fmt: skip
+    # blending curls of unrelated phase straightens them; the kept detail does not
+    assert _turning(whole.points) < 0.93 * guides
+    assert _turning(kept.points) > 0.97 * guides
+    assert torch.equal(kept.points[:, 0], whole.points[:, 0])  # roots never move

@@ -68,6 +68,7 @@ def test_to_dict_round_trips_through_json_types():
         ({"prior": "magic"}, "unknown prior 'magic'"),
         ({"upsample": "bicubic"}, "upsample must be one of"),
         ({"upsample_frame": "world"}, "upsample must be one of"),
+        ({"detail_sigma": -0.01}, "detail-sigma"),
         ({"device": "foo"}, "unknown device"),
         ({"seed": -1}, "seed"),
         ({"max_image_size": 16}, "max image size"),
