@@ -139,7 +139,8 @@ def strand_detail(x: torch.Tensor, sigma: float) -> torch.Tensor:
     Args:
         x: ``(T, L, 3)`` strands relative to their roots (``x[:, 0] = 0``), metres.
         sigma: the Gaussian's sigma along the strand, metres (> 0); each strand
-            converts it to points by its own mean segment length.
+            converts it to points by its own mean segment length, capped at a
+            third of its points.
 
     Returns:
         ``(T, L, 3)`` detail, zero at the root: the smoothing extends a strand
@@ -152,7 +153,10 @@ def strand_detail(x: torch.Tensor, sigma: float) -> torch.Tensor:
         raise ValueError(f"sigma must be > 0, got {sigma}")
     length = x.shape[1]
     seg = (x[:, 1:] - x[:, :-1]).norm(dim=-1).mean(1).clamp(min=1e-9)  # (T,)
-    s = (sigma / seg).clamp(min=1e-3)[:, None, None]  # sigma in points
+    # in points; at most a third of the strand, so that +-3 sigma of every point
+    # stays inside the reflected extension (a strand shorter than 3 sigma keeps
+    # the detail below a third of its length)
+    s = (sigma / seg).clamp(min=1e-3, max=(length - 1) / 3)[:, None, None]
     tip = x[:, -1:]
     ext = torch.cat([-x.flip(1)[:, :-1], x, 2 * tip - x.flip(1)[:, 1:]], 1)  # (T, 3L - 2, 3)
     i = torch.arange(length, dtype=x.dtype, device=x.device)
