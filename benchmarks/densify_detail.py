@@ -3,8 +3,8 @@
     python benchmarks/densify_detail.py [--seeds 1] [--categories a b] [--no-real]
                                         [--max-points 100000] [--out benchmarks/DENSIFY_DETAIL.md]
 
-The truth's own guides (each guide texel's nearest-rooted strand, as
-``benchmarks/hairstyle_real.py`` takes them) are densified to the 216 x 288
+The truth's own guides (each guide texel's nearest-rooted strand,
+``benchmarks/hairstyle_real.py``'s ``guides_at_texels``) are densified to the 216 x 288
 scalp map with whole strands blended (``detail_sigma`` 0) and with the
 detail of the strongest neighbour kept (:data:`prior.densify.DETAIL_SIGMA`),
 by bilinear and by the neural upsampler, no refinement; each is scored
@@ -41,17 +41,6 @@ VARIANTS = (("bilinear", 0.0), ("bilinear", DETAIL_SIGMA), ("neural", 0.0),
             ("neural", DETAIL_SIGMA))  # fmt: skip
 
 
-def truth_guides(prior: GroomPrior, strands: torch.Tensor, within: float = 0.01):
-    """Dense ``strands (N, 100, 3)`` (template frame) -> each guide texel's
-    nearest-rooted strand moved onto the texel root ``(T, 100, 3)``, and which
-    texels have one within ``within`` metres ``(T,)``."""
-    from scipy.spatial import cKDTree
-
-    roots = strands[:, 0]
-    d, i = cKDTree(roots.numpy()).query(prior.roots.cpu().numpy())
-    return strands[i] - roots[i][:, None] + prior.roots.cpu()[:, None], torch.from_numpy(d < within)
-
-
 def turning_deg(strands: np.ndarray) -> float:
     """Mean angle (degrees) between successive segments of ``strands (N, L, 3)``."""
     t = np.diff(strands, axis=1)
@@ -84,12 +73,14 @@ def grooms(categories, seeds: int, real: bool, head):
 
 def main(categories=None, seeds: int = 1, real: bool = True, max_points: int = 100_000,
          out: Path | None = None) -> list[dict]:  # fmt: skip
+    from hairstyle_real import guides_at_texels  # this folder is on sys.path
+
     torch.manual_seed(0)
     head = template_head()
     prior = GroomPrior.load()
     rows = []
     for name, truth in grooms(categories or list(RECIPES), seeds, real, head):
-        guides, present = truth_guides(prior, torch.as_tensor(truth, dtype=torch.float32))
+        guides, present = guides_at_texels(prior, torch.as_tensor(truth, dtype=torch.float32))
         t = np.asarray(truth, dtype=np.float64)
         row = {"groom": name, "truth_turn": turning_deg(t)}
         for method, sigma in VARIANTS:

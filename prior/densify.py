@@ -54,7 +54,7 @@ Detail (``detail_sigma``, :data:`DETAIL_SIGMA` in the product path)
     Neighbouring guides rarely share the phase of their curls and waves, so
     a blend of them cancels the detail: four curly guides average to a
     smooth strand (a held-out short_curly groom's own guides densified
-    bilinearly score F1 0.878 at 3 mm / 30 deg, 0.936 with the detail kept:
+    bilinearly score F1 0.878 at 3 mm / 30 deg, 0.935 with the detail kept:
     ``benchmarks/DENSIFY_DETAIL.md``). With
     ``detail_sigma > 0`` each guide is split into its smooth shape (a
     Gaussian along the arc length, ``sigma`` metres, :func:`strand_detail`)
