@@ -12,6 +12,7 @@ table is the same however the runs were spread.
 from __future__ import annotations
 
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -207,7 +208,9 @@ def run_bench(
     captures, tasks = {}, []
     for scene in _chosen_scenes(scenes, scene_specs):
         if scene.category is None and real_dev_dir() is None:
-            print(f"bench: skipping {scene.name} (../shared/data/real-dev is not present)")
+            # on stderr: stdout may be the --json output
+            print(f"bench: skipping {scene.name} (../shared/data/real-dev is not present)",
+                  file=sys.stderr)  # fmt: skip
             continue
         if progress:
             print(f"bench: scene {scene.name}", flush=True)

@@ -295,3 +295,17 @@ def test_runs_spread_over_workers_give_the_sequential_table(bench_run, engine):
     # the same torch threads per run as the sequential runs: the same floats
     assert set(spread["scenes"]) == {"tiny_bob", "tiny_curly"}
     assert _without_usage(spread, "tiny_bob") == _without_usage(res, "tiny_bob")
+
+
+def test_a_real_scene_without_real_dev_is_skipped_on_stderr(tmp_path, monkeypatch, capsys):
+    """Without ``../shared/data/real-dev`` (a checkout elsewhere) a real groom's scene
+    is skipped with a line on stderr, so that ``--json`` on stdout stays JSON."""
+    import recon.bench.run as bench_run_module
+
+    monkeypatch.setattr(bench_run_module, "real_dev_dir", lambda: None)
+    real = BenchScene("real", groom_file="groom.ply", head_file="head.ply")
+    res = run_bench(tmp_path, ["mean"], None, TINY, scene_specs=(real,), max_points=POINTS,
+                    progress=False)  # fmt: skip
+    out, err = capsys.readouterr()
+    assert out == "" and "skipping real" in err
+    assert res["scenes"] == {}
