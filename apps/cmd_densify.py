@@ -190,6 +190,7 @@ def densify(gmap, args, cfg, head=None) -> tuple:
         "method": args.method,
         "frame": args.frame,
         "lift": not args.no_lift,
+        "detail_sigma": args.detail_sigma,
         "seconds": {"upsample": up_s, **report["seconds"]},
         "penetration_permille_before": report["penetration_permille_before"],
         "penetration_permille_after": report["penetration_permille_after"],

@@ -69,7 +69,10 @@ class Redensify:
             saved = json.loads((run_dir / "checkpoints" / "state.json").read_text())["config"]
             d = saved["densify"]
             refine = RefineConfig(**{**d["refine"], "resolution": tuple(d["refine"]["resolution"])})
-            densify = DensifyConfig(d["upsample"], d["upsample_frame"], refine).validate()
+            # a run from before the detail was kept blended whole strands
+            densify = DensifyConfig(upsample=d["upsample"], upsample_frame=d["upsample_frame"],
+                                    detail_sigma=d.get("detail_sigma", 0.0),
+                                    refine=refine).validate()  # fmt: skip
         except (OSError, ValueError, KeyError, TypeError, GroomfitError):
             pass  # checkpoints deleted or from another version: the default settings
         return cls(run_dir, densify, align, export_frame)
@@ -118,7 +121,8 @@ class Redensify:
 
         with torch.no_grad():
             dense, _ = prior.densify(guides, present, method=self.densify.upsample,
-                                     frame=self.densify.upsample_frame, refine=refine,
+                                     frame=self.densify.upsample_frame,
+                                     detail_sigma=self.densify.detail_sigma, refine=refine,
                                      progress=step)  # fmt: skip
         return self.align.to_capture(dense.points.numpy()).astype(np.float32)
 

@@ -39,6 +39,7 @@ def test_cli_densify_end_to_end(guide_file, tmp_path, capsys):
     assert set(seconds) == {*stages, "total"}
     assert sum(seconds[s] for s in stages) <= seconds["total"] <= wall
     assert summary["config"]["wisps"] == 20 and summary["method"] == "nearest"
+    assert summary["detail_sigma"] == 0.01  # the default: the guides' curls are kept
     for stage in stages:
         assert any(line.startswith(stage) for line in cap.err.splitlines()), stage
     curves = read_curves(out)

@@ -131,3 +131,24 @@ def test_scene_html_is_one_offline_page(capture):
     assert "ws://" not in html.split("__VISER_EMBED_DATA__")[0][-200:]
     with pytest.raises(GroomfitError, match="colour"):
         scene_html(load_view_scene(capture, max_image_size=64), color="plaid")
+
+
+@pytest.mark.parametrize("saved, sigma", [({}, 0.0), ({"detail_sigma": 0.02}, 0.02)])
+def test_redensify_takes_the_runs_own_densify_settings(tmp_path, saved, sigma):
+    """A run's settings come back by name (the refinement's wisps too); a run
+    from before the detail was kept blended whole strands (``detail_sigma`` 0)."""
+    import json
+    from dataclasses import asdict
+
+    from prior.refine import RefineConfig
+    from recon.viewer.redensify import Redensify
+
+    (tmp_path / "codes.safetensors").write_bytes(b"")
+    (tmp_path / "checkpoints").mkdir()
+    refine = asdict(RefineConfig(wisps=7, noise=0.1))
+    densify = {"upsample": "nearest", "upsample_frame": "global", "refine": refine, **saved}
+    state = {"config": {"densify": densify}}
+    (tmp_path / "checkpoints" / "state.json").write_text(json.dumps(state))
+    d = Redensify.of_run(tmp_path, align=None).densify
+    assert (d.upsample, d.upsample_frame, d.detail_sigma) == ("nearest", "global", sigma)
+    assert (d.refine.wisps, d.refine.noise) == (7, 0.1)
