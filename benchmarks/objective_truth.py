@@ -40,7 +40,13 @@ def true_orientations(capture: Path, views) -> list[tuple[np.ndarray, np.ndarray
     return out
 
 
-def main(capture: Path, run: Path, true_orientation: bool = False, strands: int = 3000) -> dict:
+def main(
+    capture: Path,
+    run: Path,
+    true_orientation: bool = False,
+    strands: int = 3000,
+    orientation_sigma: float | None = None,
+) -> dict:
     from hairstyle_real import guides_at_texels  # this folder is on sys.path
 
     from prior.formats import read_curves
@@ -52,6 +58,8 @@ def main(capture: Path, run: Path, true_orientation: bool = False, strands: int 
 
     torch.manual_seed(0)
     cfg = preset_config("fast", view_weights="loss")
+    if orientation_sigma is not None:
+        cfg = preset_config("fast", view_weights="loss", orientation_sigma=orientation_sigma)
     prior = GroomPrior.load()
     cap = load_capture(capture)
     views = stages.load_views(cap, cfg.run.max_image_size)
@@ -106,5 +114,11 @@ if __name__ == "__main__":
     ap.add_argument("--true-orientation", action="store_true",
                     help="use the render's own orientation maps (gt/orient)")  # fmt: skip
     ap.add_argument("--strands", type=int, default=3000, help="dense strands per draw")
+    ap.add_argument(
+        "--orientation-sigma",
+        type=float,
+        default=None,
+        help="score with this --orientation-sigma (default: the preset's)",
+    )
     a = ap.parse_args()
-    main(a.capture, a.run, a.true_orientation, a.strands)
+    main(a.capture, a.run, a.true_orientation, a.strands, a.orientation_sigma)

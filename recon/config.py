@@ -29,6 +29,7 @@ import torch
 from prior import GroomfitError
 from prior.densify import DETAIL_SIGMA, FRAMES, METHODS
 from prior.refine import RefineConfig
+from recon.orientation.config import OrientationConfig
 
 VIEW_WEIGHTS = ("agreement", "loss")  # ObjectiveConfig.view_weights
 
@@ -142,6 +143,15 @@ class ObjectiveConfig:
     interpolate: int = field(default=2, metadata=_help(
         "image terms also see the guides bilinearly upsampled x this (0: guides only)",
         metavar="N"))  # fmt: skip
+    # a measured orientation is the dominant one of the hair around a pixel and the
+    # fitted strands are a sample of the hair; comparing like with like scores the
+    # truth better, but did not fit better (benchmarks/ORIENTATION_LOSS.md)
+    orientation_sigma: float = field(default=0.0, metadata=_help(
+        "compare each mask pixel's measured orientation with the dominant orientation of "
+        "the strands within this Gaussian sigma (pixels of the working image, widened to "
+        "the strands' spacing; the orientation filter's footprint is "
+        f"{OrientationConfig().footprint:.2f}) instead of the nearest segment's (0)",
+        metavar="PX"))  # fmt: skip
     coverage_pixels: int = field(default=800, metadata=_help(
         "mask pixels sampled per view", metavar="N"))  # fmt: skip
     # a view where the groom is still wrong is not an outlier: weighting by the loss
@@ -163,7 +173,7 @@ class ObjectiveConfig:
     def validate(self) -> ObjectiveConfig:
         _nonnegative(self, "orientation_weight", "outside_weight", "coverage_weight",
                      "penetration_weight", "anchor_weight", "candidate_coverage_weight",
-                     "line_weight", "volume_weight")  # fmt: skip
+                     "line_weight", "volume_weight", "orientation_sigma")  # fmt: skip
         if not 1 <= self.point_stride <= 33:
             raise GroomfitError("point stride must be 1..33")
         if self.interpolate < 0 or self.coverage_pixels < 1:
@@ -268,6 +278,11 @@ class DenseFitConfig:
         "stage 5b: a strand the 3D line field contradicts is replaced by one grown from its "
         "root through the line field, when the line field confirms that one (runs stage 1b, "
         "the geometry; its 3D terms only with --geometry)"))  # fmt: skip
+    # a strand the masks carve away is hair no photo shows (benchmarks/RESULTS.md)
+    carve: float = field(default=0.5, metadata=_help(
+        "stage 5c: drop the dense strands more than this fraction of whose points lie "
+        "outside the hair masks of more than one view that sees them (1: keep all)",
+        metavar="F"))  # fmt: skip
 
     def validate(self) -> DenseFitConfig:
         res = tuple(self.dense_resolution)
@@ -276,6 +291,8 @@ class DenseFitConfig:
         if self.dense_steps < 0:
             raise GroomfitError("dense-steps must be >= 0")
         _nonnegative(self, "lr_dense", "dense_smooth_weight")
+        if not 0.0 <= self.carve <= 1.0:
+            raise GroomfitError(f"carve must be a fraction in 0..1, got {self.carve!r}")
         return self
 
 

@@ -23,7 +23,10 @@ Stages (SPEC §3.9), each checkpointed in ``OUT/checkpoints/`` so that
 5. ``dense_fit`` -- optional (``dense.dense_steps > 0``, full mode): a smooth
    displacement field over the scalp and along the strands
    (:mod:`recon.dense_fit`) fitted to the images on sampled dense strands,
-   applied to all of them; ``groom.data`` is then the moved groom.
+   applied to all of them; ``groom.data`` is then the moved groom. Before it
+   is written, stage 5b (``dense.grow``) regrows strands the 3D line field
+   contradicts and stage 5c (``dense.carve``) drops the strands the hair
+   masks carve away (:func:`recon.stages.carve_strands`), in every mode.
 6. ``export``    -- ``groom.usd`` (+ ``groom.abc`` with the Alembic extra),
    ``guides.usd``, ``codes.safetensors``, ``metrics.json``, ``report.html``.
 
@@ -270,7 +273,8 @@ def _densify_and_fit(prior, guides, present, objective, align, geo, cfg: FitConf
             densified = dense.points.float().cpu(), uv.float().cpu()
             run.ckpt.save_tensors("densified", {"points": densified[0], "root_uv": densified[1]})
         else:
-            grown = _grown(dense.points.numpy(), geo, prior.head, cfg, run)
+            grown = _carved(_grown(dense.points.numpy(), geo, prior.head, cfg, run), objective,
+                            cfg, run)  # fmt: skip
             dense_out = stages.to_output(grown, align, cfg.run.export_frame)
             write_curves(dense_path, stages.curves(dense_out.astype(np.float32)))
         run.finish("densify", t0, densify={k: v for k, v in report.items() if k != "config"})
@@ -280,7 +284,7 @@ def _densify_and_fit(prior, guides, present, objective, align, geo, cfg: FitConf
     if densified is not None:
         moved, summary = fit_dense(*densified, objective, cfg, prior.head, run)
         del densified
-        moved = _grown(moved, geo, prior.head, cfg, run)
+        moved = _carved(_grown(moved, geo, prior.head, cfg, run), objective, cfg, run)
         dense_out = stages.to_output(moved, align, cfg.run.export_frame)
         del moved
         write_curves(dense_path, stages.curves(dense_out.astype(np.float32)))
@@ -331,6 +335,19 @@ def _grown(points: np.ndarray, geo, head, cfg: FitConfig, run: RunState) -> np.n
     return grown
 
 
+def _carved(points: np.ndarray, objective, cfg: FitConfig, run: RunState) -> np.ndarray:
+    """``points (N, 100, 3)`` (template frame) less the strands the hair masks
+    carve away (stage 5c, ``--carve``: :func:`recon.stages.carve_strands`)."""
+    if cfg.dense.carve >= 1.0:
+        return points
+    t0 = time.perf_counter()
+    kept, summary = stages.carve_strands(points, objective, cfg.dense.carve)
+    run.state["carve"] = {**summary, "seconds": round(time.perf_counter() - t0, 3)}
+    run.log(f"[carve] {summary['dropped']} of {summary['strands']} strands lie outside the hair "
+            f"masks and are dropped")  # fmt: skip
+    return kept
+
+
 def _metrics(state: dict, cfg: FitConfig, strands: int, guides: int, align) -> dict:
     return {
         "capture": state["capture"],
@@ -345,6 +362,7 @@ def _metrics(state: dict, cfg: FitConfig, strands: int, guides: int, align) -> d
         "alignment": {**state.get("alignment", {}), "scale": float(align.scale)},
         "geometry": state.get("geometry"),
         "growth": state.get("growth"),
+        "carve": state.get("carve"),
         "hairstyle_candidates": state.get("hairstyle_candidates"),
         "final_terms": state.get("final_terms"),
         "densify": state.get("densify"),

@@ -23,6 +23,8 @@ import torch
 
 __all__ = [
     "orientation_loss",
+    "local_orientation",
+    "local_orientation_loss",
     "outside_loss",
     "coverage_loss",
     "penetration_loss",
@@ -65,6 +67,100 @@ def orientation_loss(
     w = field[:, 0]
     loss = 0.5 * (w - cos2 * field[:, 1] - sin2 * field[:, 2])
     return loss.sum(), w.sum()
+
+
+def local_orientation(
+    directions: torch.Tensor,
+    centres: torch.Tensor,
+    targets: torch.Tensor,
+    size: tuple[int, int],
+    sigma: float,
+    eps: float = 0.01,
+) -> torch.Tensor:
+    """The strands' dominant orientation around each target pixel.
+
+    Each segment's doubled-angle vector ``(cos 2φ, sin 2φ)`` (faded out for
+    segments seen end-on, as in :func:`orientation_loss`) is splatted
+    bilinearly at its centre and smoothed with a Gaussian of ``sigma``
+    pixels; the sum is read bilinearly at ``targets``. Its direction is the
+    dominant orientation of the segments near a target, its length (1 for
+    one segment right on it) how much of it they agree on. Differentiable in
+    ``directions`` and ``centres``.
+
+    Args:
+        directions: ``(N, 2)`` projected segment vectors (pixels).
+        centres: ``(N, 2)`` their midpoints ``(u, v)`` (pixels).
+        targets: ``(M, 2)`` pixels to read at.
+        size: ``(H, W)`` of the image.
+        sigma: the smoothing (pixels, > 0).
+
+    Returns:
+        ``(M, 2)`` Gaussian-weighted sums of doubled-angle vectors, in units of
+        one segment at the kernel's peak.
+    """
+    from kornia.filters import gaussian_blur2d
+
+    from recon.project import sample_maps
+
+    if directions.ndim != 2 or directions.shape[1] != 2 or centres.shape != directions.shape:
+        raise ValueError(
+            f"directions and centres must be (N, 2), got {tuple(directions.shape)}, "
+            f"{tuple(centres.shape)}"
+        )
+    if not sigma > 0:
+        raise ValueError(f"sigma must be > 0, got {sigma}")
+    h, w = size
+    # a grid of cells of about sigma / 2 pixels: the kernel spans a few cells
+    cell = max(1.0, sigma / 2.0)
+    gh, gw = int(h / cell) + 2, int(w / cell) + 2
+    dx, dy = directions[:, 0], directions[:, 1]
+    n2 = dx * dx + dy * dy + eps
+    vec = torch.stack([(dx * dx - dy * dy) / n2, 2 * dx * dy / n2], 1)
+    q = centres / cell
+    q0 = q.floor().detach()
+    f = q - q0
+    grid = torch.zeros(2, gh * gw, dtype=vec.dtype, device=vec.device)
+    for ox, oy in ((0, 0), (1, 0), (0, 1), (1, 1)):
+        wx = f[:, 0] if ox else 1 - f[:, 0]
+        wy = f[:, 1] if oy else 1 - f[:, 1]
+        iu, iv = q0[:, 0].long() + ox, q0[:, 1].long() + oy
+        ok = (iu >= 0) & (iu < gw) & (iv >= 0) & (iv < gh)
+        grid = grid.index_add(1, (iu + gw * iv)[ok], (vec * (wx * wy)[:, None])[ok].T)
+    s = sigma / cell
+    # splatting and reading bilinearly each add a triangle kernel's variance, 1/6 cell²
+    blur = max(s * s - 1.0 / 3.0, 0.05) ** 0.5
+    k = 2 * int(3 * blur) + 1
+    maps = gaussian_blur2d(grid.reshape(1, 2, gh, gw), (k, k), (blur, blur), border_type="constant")
+    return sample_maps(maps[0] * (2 * torch.pi * s * s), targets / cell)
+
+
+def local_orientation_loss(
+    local: torch.Tensor, field: torch.Tensor, floor: float = 0.1
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Confidence-weighted ``sin²`` between the strands' dominant orientation
+    around each pixel (:func:`local_orientation`) and the measured one.
+
+    The measured orientation is the dominant one of the hair around a pixel
+    (the filter's footprint), of many strands; the strands the fit draws are
+    a sample of the groom, so theirs is too: one drawn strand that crosses its
+    neighbours is not an error, their mean direction is what the photo shows.
+
+    Args:
+        local: ``(M, 2)`` doubled-angle sums at the pixels.
+        field: ``(M, 3)`` the measured field there, ``[w, w cos 2θ, w sin 2θ]``.
+        floor: sums shorter than this are shrunk towards 0 (a pixel with no
+            segment near gives ``w / 2``, the loss of a random orientation).
+
+    Returns:
+        ``(sum, sum of w)``, as :func:`orientation_loss`.
+    """
+    if local.ndim != 2 or local.shape[1] != 2 or field.shape != (len(local), 3):
+        raise ValueError(
+            f"local must be (M, 2) and field (M, 3), got {tuple(local.shape)}, {tuple(field.shape)}"
+        )
+    unit = local / (local.square().sum(1, keepdim=True) + floor * floor).sqrt()
+    loss = 0.5 * (field[:, 0] - unit[:, 0] * field[:, 1] - unit[:, 1] * field[:, 2])
+    return loss.sum(), field[:, 0].sum()
 
 
 def outside_loss(distance: torch.Tensor, delta: float = 2.0) -> torch.Tensor:

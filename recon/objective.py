@@ -21,6 +21,8 @@ from prior.guide_grid import neighbours
 from recon.config import ObjectiveConfig
 from recon.losses import (
     coverage_loss,
+    local_orientation,
+    local_orientation_loss,
     orientation_loss,
     outside_loss,
     penetration_loss,
@@ -34,8 +36,8 @@ from recon.project import (
     visibility,
 )
 
-__all__ = ["BilinearGuides", "Objective", "candidate_score", "drift", "outside_fraction",
-           "spread_views"]  # fmt: skip
+__all__ = ["BilinearGuides", "Objective", "candidate_score", "carved_fraction", "drift",
+           "outside_fraction", "spread_views"]  # fmt: skip
 
 
 class BilinearGuides:
@@ -141,7 +143,14 @@ class Objective:
         uv2, f2 = uv.reshape(n, k, 2), front.reshape(n, k)
         seen = f2[:, 1:] & f2[:, :-1]
         a, b = uv2[:, :-1][seen], uv2[:, 1:][seen]
-        if len(a):
+        if len(a) and self.cfg.orientation_sigma > 0:
+            # the front segments' dominant orientation around each mask pixel
+            # widened to the segments' spacing: each stands for the hair around it
+            sigma = (self.cfg.orientation_sigma**2 + view.mask_area / len(a)) ** 0.5
+            local = local_orientation(b - a, 0.5 * (a + b), view.mask_pixels, (h, w), sigma)
+            s, wsum = local_orientation_loss(local, view.pixel_field)
+            terms["orientation"] = s / (wsum + 1e-6)
+        elif len(a):
             # per mask pixel, the nearest front segment: normalised by the pixels'
             # confidence (fixed), so hiding or dropping segments cannot lower it
             near = nearest_points(0.5 * (a + b), view.mask_pixels, h, w, view.mask_index)
@@ -249,3 +258,45 @@ def outside_fraction(guides: torch.Tensor, objective: Objective) -> torch.Tensor
         out += ((d > 3.0) & unocc).reshape(n, k).float().sum(1)
         seen += unocc.reshape(n, k).float().sum(1)
     return torch.where(seen > 0, out / seen.clamp_min(1), torch.zeros_like(out))
+
+
+@torch.no_grad()
+def carved_fraction(
+    strands: torch.Tensor, objective: Objective, k: int = 1, delta: float = 2.0,
+    chunk: int = 8192,
+) -> torch.Tensor:  # fmt: skip
+    """``(N,)`` the fraction of each strand's points that the masks carve away.
+
+    A point (every ``objective.index``-th of a strand) is carved when more
+    than ``k`` of the views that see it (not hidden by the head) put it more
+    than ``delta`` pixels (of 512) outside their hair mask: the rule of the
+    hair volume (:class:`recon.geometry.GeometryConfig`'s ``k``: a wrong mask
+    must not carve real hair), with ``delta`` the outside loss's Huber
+    scale (:func:`recon.losses.outside_loss`: nearer is the mask's edge).
+    A view whose mask the others reject (``objective.view_trust`` below 1/2,
+    the weight :func:`recon.losses.robust_weights` gives a view three times
+    the median disagreement) has no vote. The fraction is over the points
+    at least one voting view sees (0 for a strand no view sees).
+
+    Args:
+        strands: ``(N, 100, 3)`` template frame.
+        objective: the fit's objective (its views, scale and point index).
+    """
+    out = []
+    for lo in range(0, len(strands), chunk):
+        pts = strands[lo : lo + chunk][:, objective.index].to(objective.scale) * objective.scale
+        n, m, _ = pts.shape
+        outside = torch.zeros(n, m, device=pts.device)
+        seen = torch.zeros(n, m, dtype=torch.bool, device=pts.device)
+        for i, view in enumerate(objective.views):
+            if objective.view_trust is not None and float(objective.view_trust[i]) < 0.5:
+                continue
+            h, w = view.size
+            uv, z = project(pts.reshape(-1, 3), view.camera)
+            unocc, _ = visibility(uv, z, view.head_depth)
+            d = sample_maps(view.outside[None], uv)[:, 0] * (512.0 / max(h, w))
+            outside += ((d > delta) & unocc).reshape(n, m).float()
+            seen |= unocc.reshape(n, m)
+        carved = (outside > k) & seen
+        out.append(carved.float().sum(1) / seen.float().sum(1).clamp_min(1.0))
+    return torch.cat(out) if out else torch.zeros(0)

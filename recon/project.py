@@ -62,6 +62,7 @@ class ViewMaps:
         pixel_field: ``(M, 3)`` the orientation field at ``mask_pixels``.
         mask_index: ``(M,)`` int64 flat pixel index of each of ``mask_pixels``
             (set on construction).
+        mask_area: pixels in the hair mask (set on construction).
     """
 
     camera: Camera
@@ -77,6 +78,7 @@ class ViewMaps:
             self.pixel_field = self.field[:, px[:, 1], px[:, 0]].T.contiguous()
         # flat pixel indices of mask_pixels (nearest_points' fixed targets)
         self.mask_index = _pixel(self.mask_pixels, *self.size)[0].cpu().numpy()
+        self.mask_area = int((self.outside <= 0).sum())
 
     @property
     def size(self) -> tuple[int, int]:

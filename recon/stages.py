@@ -25,12 +25,20 @@ import torch
 
 from prior import GroomfitError
 from recon.config import DensifyConfig, FitConfig, ObjectiveConfig
-from recon.objective import Objective, candidate_score, drift, outside_fraction, spread_views
+from recon.objective import (
+    Objective,
+    candidate_score,
+    carved_fraction,
+    drift,
+    outside_fraction,
+    spread_views,
+)
 from recon.optimise import RunState, optimise
 from recon.project import ViewMaps
 
 __all__ = [
     "alignment",
+    "carve_strands",
     "choose_hairstyle",
     "curves",
     "densify",
@@ -392,6 +400,30 @@ def densify(prior, guides: torch.Tensor, present: torch.Tensor, cfg: DensifyConf
 
 
 # ----------------------------------------------------------------------------- (6) export
+
+
+def carve_strands(points: np.ndarray, objective: Objective, threshold: float,
+                  k: int | None = None) -> tuple[np.ndarray, dict]:  # fmt: skip
+    """Stage 5c: ``points (N, 100, 3)`` (template frame) without the strands
+    more than ``threshold`` of whose points the hair masks carve away
+    (:func:`recon.objective.carved_fraction`, tolerating ``k`` wrong masks:
+    by default the hair volume's, :class:`recon.geometry.GeometryConfig`).
+
+    Every strand of a groom must lie inside the hair silhouette wherever the
+    views see it; a dense groom spread between sparse strands, or a strand
+    standing off the hair, does not. Never drops every strand. Returns the
+    kept strands and a summary for metrics.json."""
+    from recon.geometry import GeometryConfig
+
+    k = GeometryConfig().k if k is None else k
+    frac = carved_fraction(torch.from_numpy(np.ascontiguousarray(points)), objective, k).numpy()
+    drop = frac > threshold
+    if drop.all():
+        drop[:] = False
+    summary = {"strands": len(points), "dropped": int(drop.sum()),
+               "dropped_fraction": round(float(drop.mean()) if len(drop) else 0.0, 4),
+               "threshold": threshold, "k": k}  # fmt: skip
+    return points[~drop], summary
 
 
 def grow_strands(points: np.ndarray, geo, head, *, penetration: bool = True,

@@ -110,6 +110,13 @@ class OrientationConfig:
             raise GroomfitError(f"smoothing must be a sigma in 0..50 px, got {self.smoothing!r}")
 
     @property
+    def footprint(self) -> float:
+        """The sigma (pixels) of the region along a strand whose hair one
+        measured orientation stands for: the Gabor envelope's along the strand
+        (``sigma / gamma``) and the smoothing's, combined."""
+        return math.hypot(self.sigma / self.gamma, self.smoothing)
+
+    @property
     def kernel_size(self) -> int:
         """The odd kernel size actually used (pixels)."""
         if self.ksize:

@@ -61,7 +61,7 @@ def test_reconstruct_writes_every_output(full_run):
     m = json.loads((out / "metrics.json").read_text())
     assert set(m["stages"]) == set(STAGES)
     assert len(m["views"]) == 6
-    assert m["strands"] == full_run.strands
+    assert m["strands"] == full_run.strands == m["carve"]["strands"] - m["carve"]["dropped"]
 
 
 def test_fit_lowers_the_loss_and_lands_in_the_masks(full_run):
@@ -88,7 +88,10 @@ def test_resume_after_an_interrupt_equals_an_uninterrupted_run(capture, tmp_path
     a = reconstruct(capture, tmp_path / "a", cfg, progress=False)
     assert (tmp_path / "a" / "geometry" / "lines.ply").is_file()
     assert a.metrics["geometry"]["points"] > 0 and a.metrics["geometry"]["voxels"] > 0
-    assert a.metrics["growth"]["strands"] == a.strands > 0
+    # stage 5c drops what the masks carve away from the grown groom
+    carve = a.metrics["carve"]
+    assert a.metrics["growth"]["strands"] == carve["strands"] == a.strands + carve["dropped"]
+    assert a.strands > 0 and carve["dropped_fraction"] < 0.5
     assert {"line", "volume"} <= set(a.metrics["final_terms"])
     # a view's loss discounts it only as far as its mask disagrees with the hull
     from recon.losses import robust_view_mean, robust_weights
@@ -135,14 +138,16 @@ def test_prior_free_and_hairstyle_only_modes(capture, tmp_path):
     assert (tmp_path / "p" / "geometry" / "lines.ply").is_file()
     pictures = sorted((tmp_path / "p" / "report").glob("*_line_field.jpg"))
     assert len(pictures) == len(pts.metrics["views"]) > 0
-    assert pts.metrics["growth"]["strands"] == pts.strands
+    assert pts.metrics["growth"]["strands"] == pts.strands + pts.metrics["carve"]["dropped"]
     assert "line" not in pts.metrics["final_terms"]
     assert "strands" in pts.metrics["history"] and "hairstyle" not in pts.metrics["history"]
     assert len(pts.metrics["history"]["strands"]) == round(6 * 3.125)  # the prior's step scale
     assert "h" not in load_file(str(pts.paths["codes"]))
     assert pts.metrics["prior"] == "none"
-    hs = reconstruct(capture, tmp_path / "h", _tiny_config(mode="hairstyle"), progress=False)
+    hs = reconstruct(capture, tmp_path / "h", _tiny_config(mode="hairstyle", carve=1.0),
+                     progress=False)  # fmt: skip
     assert "strands" not in hs.metrics["history"]
+    assert hs.metrics["carve"] is None  # --carve 1 keeps every strand
     assert hs.strands > 1000 and pts.strands > 1000
 
 

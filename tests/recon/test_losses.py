@@ -10,6 +10,8 @@ import torch
 from recon.losses import (
     coverage_loss,
     huber,
+    local_orientation,
+    local_orientation_loss,
     orientation_loss,
     outside_loss,
     penetration_loss,
@@ -59,6 +61,84 @@ def test_orientation_loss_gradient_turns_segment_towards_the_measured_angle():
     orientation_loss(d, _field(45.0))[0].backward()
     # rotating towards 45 deg (increasing y) lowers the loss
     assert d.grad[0, 1] < 0
+
+
+def _reference_local_orientation(directions, centres, targets, sigma, eps=0.01):
+    """:func:`local_orientation` as the plain sum over segments (slow)."""
+    out = torch.zeros(len(targets), 2, dtype=directions.dtype)
+    for d, c in zip(directions, centres, strict=True):
+        n2 = float(d @ d) + eps
+        u = torch.stack([(d[0] ** 2 - d[1] ** 2) / n2, 2 * d[0] * d[1] / n2])
+        k = torch.exp(-(targets - c).square().sum(1) / (2 * sigma**2))
+        out += k[:, None] * u
+    return out
+
+
+def _segments(n: int, size: int, seed: int):
+    g = torch.Generator().manual_seed(seed)
+    d = 6.0 * torch.randn(n, 2, dtype=torch.float64, generator=g)
+    c = 8.0 + (size - 16.0) * torch.rand(n, 2, dtype=torch.float64, generator=g)
+    return d, c
+
+
+@pytest.mark.parametrize("sigma", [1.0, 2.5, 6.0])
+def test_local_orientation_matches_the_plain_gaussian_sum(sigma):
+    d, c = _segments(60, 64, 0)
+    targets = 8.0 + 48.0 * torch.rand(40, 2, dtype=torch.float64,
+                                      generator=torch.Generator().manual_seed(1))  # fmt: skip
+    fast = local_orientation(d, c, targets, (64, 64), sigma)
+    slow = _reference_local_orientation(d, c, targets, sigma)
+    # bilinear splatting on cells of sigma / 2 blurs the kernel by a fraction of a cell
+    assert (fast - slow).abs().max() < 0.08 * slow.abs().max() + 0.02
+
+
+def test_local_orientation_of_crossing_strands_is_their_mean_direction():
+    # two strands at +-25 deg cross at a pixel measured at 0 deg
+    a = math.radians(25.0)
+    d = 10.0 * torch.tensor([[math.cos(a), math.sin(a)], [math.cos(a), -math.sin(a)]],
+                            dtype=torch.float64)  # fmt: skip
+    c = torch.tensor([[20.0, 20.0], [20.0, 21.0]], dtype=torch.float64)
+    t = torch.tensor([[20.0, 20.5]], dtype=torch.float64)
+    local = local_orientation(d, c, t, (40, 40), 2.0)
+    s, w = local_orientation_loss(local, _field(0.0))
+    assert float(s / w) < 0.01
+    # compared with either strand alone, the pixel would cost sin^2(25 deg)
+    s1, _ = orientation_loss(d[:1], _field(0.0))
+    assert float(s1) == pytest.approx(math.sin(a) ** 2, rel=1e-3)
+
+
+def test_local_orientation_loss_without_segments_near_is_that_of_a_random_angle():
+    d = torch.tensor([[10.0, 0.0]], dtype=torch.float64)
+    c = torch.tensor([[5.0, 5.0]], dtype=torch.float64)
+    local = local_orientation(d, c, torch.tensor([[90.0, 90.0]], dtype=torch.float64),
+                              (100, 100), 2.0)  # fmt: skip
+    assert local.abs().max() < 1e-9
+    s, w = local_orientation_loss(local, _field(30.0, 0.8))
+    assert float(s) == pytest.approx(0.4) and float(w) == pytest.approx(0.8)
+
+
+def test_local_orientation_gradcheck():
+    g = torch.Generator().manual_seed(2)
+    d = (6.0 * torch.randn(4, 2, dtype=torch.float64, generator=g)).requires_grad_(True)
+    # off the integer cell corners, where a bilinear splat has a kink
+    c = (3.1 + 8.8 * torch.rand(4, 2, dtype=torch.float64, generator=g)).requires_grad_(True)
+    t = torch.tensor([[6.0, 7.0], [9.5, 8.0], [11.0, 4.0]], dtype=torch.float64)
+    f = torch.rand(3, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(3))
+
+    def fn(d, c):
+        return local_orientation_loss(local_orientation(d, c, t, (16, 16), 2.0), f)[0]
+
+    assert torch.autograd.gradcheck(fn, (d, c))
+
+
+def test_local_orientation_refuses_bad_input():
+    d, c = _segments(3, 16, 0)
+    with pytest.raises(ValueError, match="sigma"):
+        local_orientation(d, c, c, (16, 16), 0.0)
+    with pytest.raises(ValueError, match=r"\(N, 2\)"):
+        local_orientation(d, c[:2], c, (16, 16), 1.0)
+    with pytest.raises(ValueError, match=r"\(M, 2\)"):
+        local_orientation_loss(d, torch.zeros(2, 3, dtype=torch.float64))
 
 
 def test_huber_and_outside_loss():

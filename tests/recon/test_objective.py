@@ -1,6 +1,8 @@
 """recon.objective: the bilinear guide interpolation the image terms see equals
-prior.densify's, and its gradients reach only the guides it blends."""
+prior.densify's, and its gradients reach only the guides it blends; the
+orientation term compares dominant orientations."""
 
+import pytest
 import torch
 
 from recon.objective import BilinearGuides
@@ -42,3 +44,107 @@ def test_spread_views_picks_axes_far_apart():
     cos = np.clip(axes @ axes.T, -1, 1)[~np.eye(4, dtype=bool)]
     assert np.degrees(np.arccos(cos)).min() > 45  # no two of them look the same way
     assert spread_views(cams, 40) == list(range(16))
+
+
+def _plane_view(size: int = 64, mask=None):
+    """A camera 0.5 m in front of the z = 0 plane (200 px focal: 2.5 mm per
+    pixel) and the maps of a hair mask (default the centre square, 8 cm
+    wide) measured at 0 degrees."""
+    import cv2
+    import numpy as np
+
+    from recon.camera import Camera
+    from recon.project import ViewMaps, orientation_field
+
+    k = [[200.0, 0, (size - 1) / 2], [0, 200.0, (size - 1) / 2], [0, 0, 1]]
+    cam = Camera("v.png", np.array(k), np.eye(3), np.array([0.0, 0.0, 0.5]), size, size)
+    if mask is None:
+        mask = np.zeros((size, size), bool)
+        mask[16:48, 16:48] = True
+    outside = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 5)
+    field = orientation_field(np.zeros((size, size)), np.ones((size, size)), mask)
+    vv, uu = np.nonzero(mask)
+    return ViewMaps(
+        camera=cam, field=field, outside=torch.from_numpy(outside.astype(np.float32)),
+        mask_pixels=torch.tensor(np.stack([uu, vv], 1), dtype=torch.float32),
+        head_depth=torch.full((size, size), float("inf")),
+    )  # fmt: skip
+
+
+def _straight_strands(angles_deg) -> torch.Tensor:
+    """``(N, 100, 3)`` 16 cm strands in the z = 0 plane across the view's
+    centre square (8 cm wide), at the given angles from the image's u axis,
+    their centres spread over 12 cm."""
+    import math
+
+    t = torch.linspace(-0.08, 0.08, 100)
+    out = []
+    for i, a in enumerate(angles_deg):
+        y = -0.06 + 0.12 * i / max(len(angles_deg) - 1, 1)
+        d = torch.tensor([math.cos(math.radians(a)), math.sin(math.radians(a)), 0.0])
+        out.append(torch.tensor([0.0, y, 0.0]) + t[:, None] * d)
+    return torch.stack(out)
+
+
+def test_orientation_term_compares_the_strands_dominant_orientation():
+    """Strands that cross their neighbours at +-25 degrees around the measured
+    0 degrees are what a photo's hair looks like: the dominant-orientation
+    term does not charge them, the nearest-segment term charges sin²(25°)
+    per pixel; both charge a groom combed the wrong way alike."""
+    import math
+
+    from recon.config import ObjectiveConfig
+    from recon.objective import Objective
+    from recon.orientation.config import OrientationConfig
+
+    view = _plane_view()
+    crossing = _straight_strands([25.0 if i % 2 else -25.0 for i in range(80)])
+    combed = _straight_strands([0.0] * 80)
+    wrong = _straight_strands([25.0] * 80)
+    terms = {}
+    for sigma in (0.0, OrientationConfig().footprint):
+        obj = Objective([view], torch.ones(3), None, ObjectiveConfig(orientation_sigma=sigma))
+        for name, pts in (("crossing", crossing), ("combed", combed), ("wrong", wrong)):
+            terms[sigma > 0, name] = float(obj.view_terms(pts, view)["orientation"])
+    s25 = math.sin(math.radians(25.0)) ** 2
+    assert terms[False, "crossing"] == pytest.approx(s25, abs=0.03)
+    assert terms[True, "crossing"] < 0.01
+    for local in (False, True):
+        assert terms[local, "combed"] < 0.03
+        assert terms[local, "wrong"] == pytest.approx(s25, abs=0.03)
+
+
+def test_the_masks_carve_strands_outside_them_but_not_for_one_wrong_mask():
+    import numpy as np
+
+    from recon.config import ObjectiveConfig
+    from recon.objective import Objective, carved_fraction
+    from recon.stages import carve_strands
+
+    # at 512 px (x 8 of this 64-px view) the outside distance tolerates 2 px
+    empty = np.zeros((64, 64), bool)
+    good = _plane_view()
+    views = [good, _plane_view(), _plane_view(mask=empty)]  # the third mask is wrong
+    obj = Objective(views, torch.ones(3), None, ObjectiveConfig(point_stride=1))
+    t = torch.linspace(-0.03, 0.03, 100)[:, None]
+    inside = torch.tensor([0.0, 0.01, 0.0]) + t * torch.tensor([1.0, 0.0, 0.0])
+    # x from 1.5 to 7.5 cm, the mask ends at 4 cm (u 47 px)
+    half = torch.tensor([0.045, 0.0, 0.0]) + t * torch.tensor([1.0, 0.0, 0.0])
+    away = torch.tensor([0.0, 0.05, 0.0]) + t * torch.tensor([1.0, 0.0, 0.0])
+    strands = torch.stack([inside, half, away])
+    frac = carved_fraction(strands, obj)
+    # the wrong mask alone carves nothing; two that agree do
+    assert float(frac[0]) == 0.0 and float(frac[2]) == 1.0
+    assert 0.5 < float(frac[1]) < 0.7  # the part beyond the mask's edge (+ 2 px at 512)
+    assert float(carved_fraction(strands, obj, k=0)[0]) == 1.0
+    # a mask the others reject has no vote
+    trusting = Objective(views, torch.ones(3), None, ObjectiveConfig(point_stride=1),
+                         view_trust=torch.tensor([1.0, 0.9, 0.2]))  # fmt: skip
+    assert float(carved_fraction(strands, trusting, k=0)[0]) == 0.0
+    assert float(carved_fraction(strands, trusting, k=0)[2]) == 1.0
+    kept, summary = carve_strands(strands.numpy(), obj, 0.5)
+    assert np.array_equal(kept, strands.numpy()[:1])
+    assert summary["dropped"] == 2 and summary["strands"] == 3 and summary["k"] == 1
+    # never every strand: a groom the masks reject whole is kept and said so
+    kept, summary = carve_strands(strands.numpy()[2:], obj, 0.5)
+    assert len(kept) == 1 and summary["dropped"] == 0
