@@ -5,9 +5,9 @@ A run keeps its fitted guide codes (``codes.safetensors``) and the settings
 it densified them with (``checkpoints/state.json``). :class:`Redensify`
 decodes the codes once and densifies them again with other wisps,
 stickiness and noise (stage 4, as ``groomfit densify CODES`` does; seconds).
-Stages 5 and 5b, the dense fit to the photos and the growth through the line
-field, are not rerun: an edited groom is the fitted guides densified, and
-:data:`NOTE` says so where the user edits it.
+Stages 5, 5b and 5c, the dense fit to the photos, the growth through the line
+field and the carving by the masks, are not rerun: an edited groom is the
+fitted guides densified, and :data:`NOTE` says so where the user edits it.
 """
 
 from __future__ import annotations
@@ -23,8 +23,9 @@ from prior import GroomfitError
 
 __all__ = ["NOTE", "Redensify", "RefineSettings"]
 
-NOTE = ("Re-densified from the fitted guides (stage 4); the dense fit and the growth "
-        "through the line field (stages 5, 5b) are not rerun.")  # fmt: skip
+NOTE = ("Re-densified from the fitted guides (stage 4); the dense fit, the growth "
+        "through the line field and the carving by the masks (stages 5, 5b, 5c) are not "
+        "rerun.")  # fmt: skip
 
 
 @dataclass(frozen=True)

@@ -128,14 +128,22 @@ def test_refine_panel_redensifies_the_fitted_guides_and_exports_the_groom_shown(
     viewer = serve(scene, port=free_port(), max_strands=300)
     try:
         # the run's own settings give back its stage 4, deterministically: every
-        # strand but those stage 5b grew through the line field
-        assert viewer.redensify(own) == len(fitted)
-        same = np.abs(scene.groom - fitted).max(axis=(1, 2)) < 1e-5
-        grown = json.loads((run / "metrics.json").read_text())["growth"]["grown"]
-        assert int((~same).sum()) == grown
+        # strand of the run's groom (matched by its root) but those stage 5b grew
+        # through the line field, and those stage 5c carved away
+        from scipy.spatial import cKDTree
+
+        metrics = json.loads((run / "metrics.json").read_text())
+        grown, dropped = metrics["growth"]["grown"], metrics["carve"]["dropped"]
+        assert viewer.redensify(own) == len(fitted) + dropped
+        dist, idx = cKDTree(scene.groom[:, 0]).query(fitted[:, 0])
+        assert dist.max() < 1e-6
+        same = np.abs(scene.groom[idx] - fitted).max(axis=(1, 2)) < 1e-5
+        assert grown - dropped <= int((~same).sum()) <= grown
+        stage4 = scene.groom.copy()
         # other settings give another groom, drawn instead
         n = viewer.redensify(RefineSettings(wisps=40, stickiness=0.5, noise=0.2))
-        assert n == len(scene.groom) and np.abs(scene.groom - fitted).max(axis=(1, 2)).min() > 0
+        assert n == len(scene.groom) == len(stage4)
+        assert np.abs(scene.groom - stage4).max(axis=(1, 2)).min() > 0
         assert viewer.nodes["groom"].points.shape[0] == 300 * 48
         assert viewer.strands_slider.max == n  # the Strands-shown slider reaches every strand
         with pytest.raises(GroomfitError, match="noise"):
