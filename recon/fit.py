@@ -343,6 +343,9 @@ def _carved(points: np.ndarray, objective, cfg: FitConfig, run: RunState) -> np.
     t0 = time.perf_counter()
     kept, summary = stages.carve_strands(points, objective, cfg.dense.carve)
     run.state["carve"] = {**summary, "seconds": round(time.perf_counter() - t0, 3)}
+    if summary["every_strand_carved"]:
+        _warn(run, "stage 5c: the hair masks carve away every strand (is the head alignment "
+                   "or the calibration wrong?); all are kept")  # fmt: skip
     run.log(f"[carve] {summary['dropped']} of {summary['strands']} strands lie outside the hair "
             f"masks and are dropped")  # fmt: skip
     return kept

@@ -144,8 +144,8 @@ class Objective:
         seen = f2[:, 1:] & f2[:, :-1]
         a, b = uv2[:, :-1][seen], uv2[:, 1:][seen]
         if len(a) and self.cfg.orientation_sigma > 0:
-            # the front segments' dominant orientation around each mask pixel
-            # widened to the segments' spacing: each stands for the hair around it
+            # the front segments' dominant orientation around each mask pixel, over
+            # at least their spacing: each segment stands for the hair around it
             sigma = (self.cfg.orientation_sigma**2 + view.mask_area / len(a)) ** 0.5
             local = local_orientation(b - a, 0.5 * (a + b), view.mask_pixels, (h, w), sigma)
             s, wsum = local_orientation_loss(local, view.pixel_field)

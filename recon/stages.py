@@ -411,18 +411,20 @@ def carve_strands(points: np.ndarray, objective: Objective, threshold: float,
 
     Every strand of a groom must lie inside the hair silhouette wherever the
     views see it; a dense groom spread between sparse strands, or a strand
-    standing off the hair, does not. Never drops every strand. Returns the
-    kept strands and a summary for metrics.json."""
+    standing off the hair, does not. Never drops every strand (the summary's
+    ``every_strand_carved`` says when the masks would). Returns the kept
+    strands and a summary for metrics.json."""
     from recon.geometry import GeometryConfig
 
     k = GeometryConfig().k if k is None else k
     frac = carved_fraction(torch.from_numpy(np.ascontiguousarray(points)), objective, k).numpy()
     drop = frac > threshold
-    if drop.all():
+    every = bool(len(drop)) and bool(drop.all())
+    if every:
         drop[:] = False
     summary = {"strands": len(points), "dropped": int(drop.sum()),
                "dropped_fraction": round(float(drop.mean()) if len(drop) else 0.0, 4),
-               "threshold": threshold, "k": k}  # fmt: skip
+               "threshold": threshold, "k": k, "every_strand_carved": every}  # fmt: skip
     return points[~drop], summary
 
 

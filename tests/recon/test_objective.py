@@ -147,4 +147,5 @@ def test_the_masks_carve_strands_outside_them_but_not_for_one_wrong_mask():
     assert summary["dropped"] == 2 and summary["strands"] == 3 and summary["k"] == 1
     # never every strand: a groom the masks reject whole is kept and said so
     kept, summary = carve_strands(strands.numpy()[2:], obj, 0.5)
-    assert len(kept) == 1 and summary["dropped"] == 0
+    assert len(kept) == 1 and summary["dropped"] == 0 and summary["every_strand_carved"]
+    assert not carve_strands(strands.numpy(), obj, 0.5)[1]["every_strand_carved"]
