@@ -247,17 +247,26 @@ def outside_fraction(guides: torch.Tensor, objective: Objective) -> torch.Tensor
     """``(T,)`` fraction of each guide's unoccluded samples (over all views)
     that lie more than 3 px (of 512) outside the hair mask."""
     pts = guides[:, objective.index] * objective.scale
-    n, k, _ = pts.shape
+    n = len(pts)
     out = torch.zeros(n, device=pts.device)
     seen = torch.zeros(n, device=pts.device)
     for view in objective.views:
-        h, w = view.size
-        uv, z = project(pts.reshape(-1, 3), view.camera)
-        unocc, _ = visibility(uv, z, view.head_depth)
-        d = sample_maps(view.outside[None], uv)[:, 0] * (512.0 / max(h, w))
-        out += ((d > 3.0) & unocc).reshape(n, k).float().sum(1)
-        seen += unocc.reshape(n, k).float().sum(1)
+        unocc, d = _mask_distance(pts, view)
+        out += ((d > 3.0) & unocc).float().sum(1)
+        seen += unocc.float().sum(1)
     return torch.where(seen > 0, out / seen.clamp_min(1), torch.zeros_like(out))
+
+
+def _mask_distance(pts: torch.Tensor, view: ViewMaps) -> tuple[torch.Tensor, torch.Tensor]:
+    """For ``pts (n, m, 3)`` (fitting frame): ``(n, m)`` whether ``view`` sees
+    each point (not hidden by the head) and its distance to the view's hair
+    mask in pixels of 512 (0 inside)."""
+    n, m, _ = pts.shape
+    h, w = view.size
+    uv, z = project(pts.reshape(-1, 3), view.camera)
+    unocc, _ = visibility(uv, z, view.head_depth)
+    d = sample_maps(view.outside[None], uv)[:, 0] * (512.0 / max(h, w))
+    return unocc.reshape(n, m), d.reshape(n, m)
 
 
 @torch.no_grad()
@@ -291,12 +300,9 @@ def carved_fraction(
         for i, view in enumerate(objective.views):
             if objective.view_trust is not None and float(objective.view_trust[i]) < 0.5:
                 continue
-            h, w = view.size
-            uv, z = project(pts.reshape(-1, 3), view.camera)
-            unocc, _ = visibility(uv, z, view.head_depth)
-            d = sample_maps(view.outside[None], uv)[:, 0] * (512.0 / max(h, w))
-            outside += ((d > delta) & unocc).reshape(n, m).float()
-            seen |= unocc.reshape(n, m)
+            unocc, d = _mask_distance(pts, view)
+            outside += ((d > delta) & unocc).float()
+            seen |= unocc
         carved = (outside > k) & seen
         out.append(carved.float().sum(1) / seen.float().sum(1).clamp_min(1.0))
     return torch.cat(out) if out else torch.zeros(0)
