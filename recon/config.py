@@ -278,6 +278,13 @@ class DenseFitConfig:
         "stage 5b: a strand the 3D line field contradicts is replaced by one grown from its "
         "root through the line field, when the line field confirms that one (runs stage 1b, "
         "the geometry; its 3D terms only with --geometry)"))  # fmt: skip
+    # the smooth field cannot move a strand that densification put between the hairs
+    # the photos show (sparse hair): each one the masks carve moves on its own first
+    snap_steps: int = field(default=30, metadata=_help(
+        "stage 5c: Adam steps of each dense strand that lies partly outside the hair masks "
+        "fitted into them on its own, before the carving (0: off)", metavar="N"))  # fmt: skip
+    lr_snap: float = field(default=0.1, metadata=_help(
+        "Adam step of those strands' offsets (cm), cosine decay to 0 over the steps"))  # fmt: skip
     # a strand the masks carve away is hair no photo shows (benchmarks/RESULTS.md)
     carve: float = field(default=0.5, metadata=_help(
         "stage 5c: drop the dense strands more than this fraction of whose points lie "
@@ -288,9 +295,9 @@ class DenseFitConfig:
         res = tuple(self.dense_resolution)
         if self.dense_strands < 1 or self.dense_knots < 1 or len(res) != 2 or min(res) < 2:
             raise GroomfitError("dense fit: strands and knots must be >= 1, the grid >= 2 x 2")
-        if self.dense_steps < 0:
-            raise GroomfitError("dense-steps must be >= 0")
-        _nonnegative(self, "lr_dense", "dense_smooth_weight")
+        if self.dense_steps < 0 or self.snap_steps < 0:
+            raise GroomfitError("dense-steps and snap-steps must be >= 0")
+        _nonnegative(self, "lr_dense", "dense_smooth_weight", "lr_snap")
         if not 0.0 <= self.carve <= 1.0:
             raise GroomfitError(f"carve must be a fraction in 0..1, got {self.carve!r}")
         return self

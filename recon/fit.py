@@ -25,8 +25,9 @@ Stages (SPEC §3.9), each checkpointed in ``OUT/checkpoints/`` so that
    (:mod:`recon.dense_fit`) fitted to the images on sampled dense strands,
    applied to all of them; ``groom.data`` is then the moved groom. Before it
    is written, stage 5b (``dense.grow``) regrows strands the 3D line field
-   contradicts and stage 5c (``dense.carve``) drops the strands the hair
-   masks carve away (:func:`recon.stages.carve_strands`), in every mode.
+   contradicts and stage 5c (:mod:`recon.silhouette`) fits each strand the
+   hair masks carve into them on its own (``dense.snap_steps``) and drops
+   those still outside (``dense.carve``), in every mode.
 6. ``export``    -- ``groom.usd`` (+ ``groom.abc`` with the Alembic extra),
    ``guides.usd``, ``codes.safetensors``, ``metrics.json``, ``report.html``.
 
@@ -249,7 +250,7 @@ def _densify_and_fit(prior, guides, present, objective, align, geo, cfg: FitConf
     ``checkpoints/densified.safetensors`` and stage 5 writes ``groom.data``; a
     finished stage is read back instead of redone. With ``--grow`` the stage
     that writes ``groom.data`` grows strands through the line field of ``geo``
-    first (:func:`recon.stages.grow_strands`)."""
+    first (:func:`recon.geometry.growth.grow_strands`)."""
     from prior.formats import read_curves, write_curves
     from recon.dense_fit import fit_dense, root_uv_of
 
@@ -273,7 +274,7 @@ def _densify_and_fit(prior, guides, present, objective, align, geo, cfg: FitConf
             densified = dense.points.float().cpu(), uv.float().cpu()
             run.ckpt.save_tensors("densified", {"points": densified[0], "root_uv": densified[1]})
         else:
-            grown = _carved(_grown(dense.points.numpy(), geo, prior.head, cfg, run), objective,
+            grown = _in_masks(_grown(dense.points.numpy(), geo, prior.head, cfg, run), objective,
                             cfg, run)  # fmt: skip
             dense_out = stages.to_output(grown, align, cfg.run.export_frame)
             write_curves(dense_path, stages.curves(dense_out.astype(np.float32)))
@@ -284,7 +285,7 @@ def _densify_and_fit(prior, guides, present, objective, align, geo, cfg: FitConf
     if densified is not None:
         moved, summary = fit_dense(*densified, objective, cfg, prior.head, run)
         del densified
-        moved = _carved(_grown(moved, geo, prior.head, cfg, run), objective, cfg, run)
+        moved = _in_masks(_grown(moved, geo, prior.head, cfg, run), objective, cfg, run)
         dense_out = stages.to_output(moved, align, cfg.run.export_frame)
         del moved
         write_curves(dense_path, stages.curves(dense_out.astype(np.float32)))
@@ -325,23 +326,35 @@ def _grown(points: np.ndarray, geo, head, cfg: FitConfig, run: RunState) -> np.n
     if not len(geo.points):
         _warn(run, "the 3D line field found no points: stage 5b (growing strands) is skipped")
         return points
+    from recon.geometry.growth import grow_strands
+
     t0 = time.perf_counter()
-    grown, summary = stages.grow_strands(points, geo, head,
-                                         penetration=cfg.densify.refine.penetration,
-                                         progress=lambda m: run.log(f"[grow] {m}"))  # fmt: skip
+    grown, summary = grow_strands(points, geo, head, penetration=cfg.densify.refine.penetration,
+                                  progress=lambda m: run.log(f"[grow] {m}"))  # fmt: skip
     run.state["growth"] = {**summary, "seconds": round(time.perf_counter() - t0, 3)}
     run.log(f"[grow] {summary['grown']} of {summary['strands']} strands grown through the "
             f"line field")  # fmt: skip
     return grown
 
 
-def _carved(points: np.ndarray, objective, cfg: FitConfig, run: RunState) -> np.ndarray:
-    """``points (N, 100, 3)`` (template frame) less the strands the hair masks
-    carve away (stage 5c, ``--carve``: :func:`recon.stages.carve_strands`)."""
+def _in_masks(points: np.ndarray, objective, cfg: FitConfig, run: RunState) -> np.ndarray:
+    """``points (N, 100, 3)`` (template frame) after stage 5c: each strand
+    partly outside the hair masks fitted into them (``--snap-steps``:
+    :func:`recon.silhouette.fit_to_masks`), then those still outside dropped
+    (``--carve``: :func:`recon.silhouette.carve_strands`)."""
+    from recon.silhouette import carve_strands, fit_to_masks
+
+    if cfg.dense.snap_steps > 0:
+        points, summary = fit_to_masks(points, objective, steps=cfg.dense.snap_steps,
+                                       lr=cfg.dense.lr_snap, knots=cfg.dense.dense_knots,
+                                       progress=lambda m: run.log(f"[snap] {m}"))  # fmt: skip
+        run.state["snap"] = summary
+        run.log(f"[snap] {summary['fitted']} of {summary['strands']} strands fitted into the "
+                f"hair masks (moved {summary['moved_mm']['median']} mm, median)")  # fmt: skip
     if cfg.dense.carve >= 1.0:
         return points
     t0 = time.perf_counter()
-    kept, summary = stages.carve_strands(points, objective, cfg.dense.carve)
+    kept, summary = carve_strands(points, objective, cfg.dense.carve)
     run.state["carve"] = {**summary, "seconds": round(time.perf_counter() - t0, 3)}
     if summary["every_strand_carved"]:
         _warn(run, "stage 5c: the hair masks carve away every strand (is the head alignment "
@@ -365,6 +378,7 @@ def _metrics(state: dict, cfg: FitConfig, strands: int, guides: int, align) -> d
         "alignment": {**state.get("alignment", {}), "scale": float(align.scale)},
         "geometry": state.get("geometry"),
         "growth": state.get("growth"),
+        "snap": state.get("snap"),
         "carve": state.get("carve"),
         "hairstyle_candidates": state.get("hairstyle_candidates"),
         "final_terms": state.get("final_terms"),

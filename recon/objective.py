@@ -35,9 +35,10 @@ from recon.project import (
     sample_maps,
     visibility,
 )
+from recon.silhouette import mask_distance
 
-__all__ = ["BilinearGuides", "Objective", "candidate_score", "carved_fraction", "drift",
-           "outside_fraction", "spread_views"]  # fmt: skip
+__all__ = ["BilinearGuides", "Objective", "candidate_score", "drift", "outside_fraction",
+           "spread_views"]  # fmt: skip
 
 
 class BilinearGuides:
@@ -251,58 +252,7 @@ def outside_fraction(guides: torch.Tensor, objective: Objective) -> torch.Tensor
     out = torch.zeros(n, device=pts.device)
     seen = torch.zeros(n, device=pts.device)
     for view in objective.views:
-        unocc, d = _mask_distance(pts, view)
+        unocc, d = mask_distance(pts, view)
         out += ((d > 3.0) & unocc).float().sum(1)
         seen += unocc.float().sum(1)
     return torch.where(seen > 0, out / seen.clamp_min(1), torch.zeros_like(out))
-
-
-def _mask_distance(pts: torch.Tensor, view: ViewMaps) -> tuple[torch.Tensor, torch.Tensor]:
-    """For ``pts (n, m, 3)`` (fitting frame): ``(n, m)`` whether ``view`` sees
-    each point (not hidden by the head) and its distance to the view's hair
-    mask in pixels of 512 (0 inside)."""
-    n, m, _ = pts.shape
-    h, w = view.size
-    uv, z = project(pts.reshape(-1, 3), view.camera)
-    unocc, _ = visibility(uv, z, view.head_depth)
-    d = sample_maps(view.outside[None], uv)[:, 0] * (512.0 / max(h, w))
-    return unocc.reshape(n, m), d.reshape(n, m)
-
-
-@torch.no_grad()
-def carved_fraction(
-    strands: torch.Tensor, objective: Objective, k: int = 1, delta: float = 2.0,
-    chunk: int = 8192,
-) -> torch.Tensor:  # fmt: skip
-    """``(N,)`` the fraction of each strand's points that the masks carve away.
-
-    A point (every ``objective.index``-th of a strand) is carved when more
-    than ``k`` of the views that see it (not hidden by the head) put it more
-    than ``delta`` pixels (of 512) outside their hair mask: the rule of the
-    hair volume (:class:`recon.geometry.GeometryConfig`'s ``k``: a wrong mask
-    must not carve real hair), with ``delta`` the outside loss's Huber
-    scale (:func:`recon.losses.outside_loss`: nearer is the mask's edge).
-    A view whose mask the others reject (``objective.view_trust`` below 1/2,
-    the weight :func:`recon.losses.robust_weights` gives a view three times
-    the median disagreement) has no vote. The fraction is over the points
-    at least one voting view sees (0 for a strand no view sees).
-
-    Args:
-        strands: ``(N, 100, 3)`` template frame.
-        objective: the fit's objective (its views, scale and point index).
-    """
-    out = []
-    for lo in range(0, len(strands), chunk):
-        pts = strands[lo : lo + chunk][:, objective.index].to(objective.scale) * objective.scale
-        n, m, _ = pts.shape
-        outside = torch.zeros(n, m, device=pts.device)
-        seen = torch.zeros(n, m, dtype=torch.bool, device=pts.device)
-        for i, view in enumerate(objective.views):
-            if objective.view_trust is not None and float(objective.view_trust[i]) < 0.5:
-                continue
-            unocc, d = _mask_distance(pts, view)
-            outside += ((d > delta) & unocc).float()
-            seen |= unocc
-        carved = (outside > k) & seen
-        out.append(carved.float().sum(1) / seen.float().sum(1).clamp_min(1.0))
-    return torch.cat(out) if out else torch.zeros(0)

@@ -28,7 +28,6 @@ from recon.config import DensifyConfig, FitConfig, ObjectiveConfig
 from recon.objective import (
     Objective,
     candidate_score,
-    carved_fraction,
     drift,
     outside_fraction,
     spread_views,
@@ -38,7 +37,6 @@ from recon.project import ViewMaps
 
 __all__ = [
     "alignment",
-    "carve_strands",
     "choose_hairstyle",
     "curves",
     "densify",
@@ -46,7 +44,6 @@ __all__ = [
     "fit_hairstyle",
     "fit_strands",
     "geometry",
-    "grow_strands",
     "hairstyle_candidates",
     "load_views",
     "objective",
@@ -400,78 +397,6 @@ def densify(prior, guides: torch.Tensor, present: torch.Tensor, cfg: DensifyConf
 
 
 # ----------------------------------------------------------------------------- (6) export
-
-
-def carve_strands(points: np.ndarray, objective: Objective, threshold: float,
-                  k: int | None = None) -> tuple[np.ndarray, dict]:  # fmt: skip
-    """Stage 5c: ``points (N, 100, 3)`` (template frame) without the strands
-    more than ``threshold`` of whose points the hair masks carve away
-    (:func:`recon.objective.carved_fraction`, tolerating ``k`` wrong masks:
-    by default the hair volume's, :class:`recon.geometry.GeometryConfig`).
-
-    Every strand of a groom must lie inside the hair silhouette wherever the
-    views see it; a dense groom spread between sparse strands, or a strand
-    standing off the hair, does not. Never drops every strand (the summary's
-    ``every_strand_carved`` says when the masks would). Returns the kept
-    strands and a summary for metrics.json."""
-    from recon.geometry import GeometryConfig
-
-    k = GeometryConfig().k if k is None else k
-    frac = carved_fraction(torch.from_numpy(np.ascontiguousarray(points)), objective, k).numpy()
-    drop = frac > threshold
-    every = bool(len(drop)) and bool(drop.all())
-    if every:
-        drop[:] = False
-    summary = {"strands": len(points), "dropped": int(drop.sum()),
-               "dropped_fraction": round(float(drop.mean()) if len(drop) else 0.0, 4),
-               "threshold": threshold, "k": k, "every_strand_carved": every}  # fmt: skip
-    return points[~drop], summary
-
-
-def grow_strands(points: np.ndarray, geo, head, *, penetration: bool = True,
-                 chunk: int = 20000, progress=None) -> tuple[np.ndarray, dict]:  # fmt: skip
-    """Stage 5b: each strand of ``points (N, 100, 3)`` (fit frame, metres)
-    that the line field contradicts is replaced by one grown from its root
-    through the line field, when the line field confirms that one
-    (:func:`recon.geometry.growth.regrow`).
-
-    A grown strand starts along its fitted strand's first three segments and
-    is resampled to 100 points; one that enters the head (when ``penetration``)
-    is rejected: its fitted strand stays.
-    Returns the groom ``(N, 100, 3)`` float32 and a summary for metrics.json.
-    """
-    from scipy.spatial import cKDTree
-
-    from prior.refine import inside_vertices
-    from prior.strands import resample_polylines
-    from recon.geometry.growth import OrientationField, regrow
-
-    field = OrientationField(geo.volume, geo.points, geo.tangents)
-    lines, tangents = cKDTree(geo.points), geo.tangents.astype(np.float64)
-    lo, hi = geo.volume.bounds()
-    max_length = 2.0 * float(np.linalg.norm(hi - lo))  # no strand is longer inside the hair
-    out = np.array(points, dtype=np.float32, copy=True)
-    chosen = rejected = 0
-    for i in range(0, len(points), chunk):
-        part = torch.as_tensor(points[i : i + chunk], dtype=torch.float32)
-        rows, new = regrow(field, part, lines, tangents, max_length=max_length)
-        if len(rows):
-            flat, _ = resample_polylines(np.concatenate(new), np.array([len(g) for g in new]),
-                                         100)  # fmt: skip
-            new = torch.as_tensor(flat, dtype=torch.float32).reshape(-1, 100, 3)
-            keep = torch.ones(len(new), dtype=torch.bool)
-            if penetration:  # bending a long grown strand out would swing its tip far away
-                keep = ~inside_vertices(new, head).any(1)
-            rejected += int((~keep).sum())
-            rows = i + rows[keep.numpy()]
-            out[rows] = new[keep].numpy()
-            chosen += len(rows)
-        if progress:
-            progress(f"grown {min(i + chunk, len(points))}/{len(points)}, {chosen} chosen")
-    summary = {"strands": len(points), "grown": chosen,
-               "grown_fraction": round(chosen / max(len(points), 1), 4),
-               "rejected_penetrating": rejected}  # fmt: skip
-    return out, summary
 
 
 def to_output(points: np.ndarray, align, frame: str) -> np.ndarray:

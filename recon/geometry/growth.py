@@ -33,6 +33,8 @@ orientation-field hair capture does (strands traced from the scalp through a
   :func:`regrow` applies the rule and grows only the contradicted strands
   (most are not: 80-98 % on the bench scenes), the same result for a
   fraction of the work.
+* :func:`grow_strands`: stage 5b over a whole groom, in chunks, keeping a
+  fitted strand where its grown one would enter the head.
 
 Everything is in the fit frame (metres).
 """
@@ -44,7 +46,7 @@ import torch
 
 from prior import GroomfitError
 
-__all__ = ["OrientationField", "choose", "evidence", "grow", "regrow"]
+__all__ = ["OrientationField", "choose", "evidence", "grow", "grow_strands", "regrow"]
 
 _PAIRS = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))  # the tensor's 6 entries
 
@@ -234,3 +236,48 @@ def regrow(field: OrientationField, strands: torch.Tensor, lines, tangents: np.n
     grown = grow(field, part[:, 0], part[:, 3] - part[:, 0], **grow_args)
     confirmed = evidence(grown, lines, tangents) > 0
     return rows[confirmed], [g for g, c in zip(grown, confirmed, strict=True) if c]
+
+
+def grow_strands(points: np.ndarray, geo, head, *, penetration: bool = True,
+                 chunk: int = 20000, progress=None) -> tuple[np.ndarray, dict]:  # fmt: skip
+    """Stage 5b: each strand of ``points (N, 100, 3)`` (fit frame, metres)
+    that the line field contradicts is replaced by one grown from its root
+    through the line field, when the line field confirms that one
+    (:func:`recon.geometry.growth.regrow`).
+
+    A grown strand starts along its fitted strand's first three segments and
+    is resampled to 100 points; one that enters the head (when ``penetration``)
+    is rejected: its fitted strand stays.
+    Returns the groom ``(N, 100, 3)`` float32 and a summary for metrics.json.
+    """
+    from scipy.spatial import cKDTree
+
+    from prior.refine import inside_vertices
+    from prior.strands import resample_polylines
+
+    field = OrientationField(geo.volume, geo.points, geo.tangents)
+    lines, tangents = cKDTree(geo.points), geo.tangents.astype(np.float64)
+    lo, hi = geo.volume.bounds()
+    max_length = 2.0 * float(np.linalg.norm(hi - lo))  # no strand is longer inside the hair
+    out = np.array(points, dtype=np.float32, copy=True)
+    chosen = rejected = 0
+    for i in range(0, len(points), chunk):
+        part = torch.as_tensor(points[i : i + chunk], dtype=torch.float32)
+        rows, new = regrow(field, part, lines, tangents, max_length=max_length)
+        if len(rows):
+            flat, _ = resample_polylines(np.concatenate(new), np.array([len(g) for g in new]),
+                                         100)  # fmt: skip
+            new = torch.as_tensor(flat, dtype=torch.float32).reshape(-1, 100, 3)
+            keep = torch.ones(len(new), dtype=torch.bool)
+            if penetration:  # bending a long grown strand out would swing its tip far away
+                keep = ~inside_vertices(new, head).any(1)
+            rejected += int((~keep).sum())
+            rows = i + rows[keep.numpy()]
+            out[rows] = new[keep].numpy()
+            chosen += len(rows)
+        if progress:
+            progress(f"grown {min(i + chunk, len(points))}/{len(points)}, {chosen} chosen")
+    summary = {"strands": len(points), "grown": chosen,
+               "grown_fraction": round(chosen / max(len(points), 1), 4),
+               "rejected_penetrating": rejected}  # fmt: skip
+    return out, summary

@@ -6,7 +6,7 @@ it densified them with (``checkpoints/state.json``). :class:`Redensify`
 decodes the codes once and densifies them again with other wisps,
 stickiness and noise (stage 4, as ``groomfit densify CODES`` does; seconds).
 Stages 5, 5b and 5c, the dense fit to the photos, the growth through the line
-field and the carving by the masks, are not rerun: an edited groom is the
+field and the fit into the masks and carving by them, are not rerun: an edited groom is the
 fitted guides densified, and :data:`NOTE` says so where the user edits it.
 """
 
@@ -24,7 +24,7 @@ from prior import GroomfitError
 __all__ = ["NOTE", "Redensify", "RefineSettings"]
 
 NOTE = ("Re-densified from the fitted guides (stage 4); the dense fit, the growth "
-        "through the line field and the carving by the masks (stages 5, 5b, 5c) are not "
+        "through the line field and the fit into the masks (stages 5, 5b, 5c) are not "
         "rerun.")  # fmt: skip
 
 

@@ -129,7 +129,8 @@ def test_refine_panel_redensifies_the_fitted_guides_and_exports_the_groom_shown(
     try:
         # the run's own settings give back its stage 4, deterministically: every
         # strand of the run's groom (matched by its root) but those stage 5b grew
-        # through the line field, and those stage 5c carved away
+        # through the line field or stage 5c fitted into the masks, and those
+        # stage 5c carved away
         from scipy.spatial import cKDTree
 
         metrics = json.loads((run / "metrics.json").read_text())
@@ -138,7 +139,7 @@ def test_refine_panel_redensifies_the_fitted_guides_and_exports_the_groom_shown(
         dist, idx = cKDTree(scene.groom[:, 0]).query(fitted[:, 0])
         assert dist.max() < 1e-6
         same = np.abs(scene.groom[idx] - fitted).max(axis=(1, 2)) < 1e-5
-        assert grown - dropped <= int((~same).sum()) <= grown
+        assert grown - dropped <= int((~same).sum()) <= grown + metrics["snap"]["fitted"]
         stage4 = scene.groom.copy()
         # other settings give another groom, drawn instead
         n = viewer.redensify(RefineSettings(wisps=40, stickiness=0.5, noise=0.2))

@@ -87,6 +87,8 @@ def test_to_dict_round_trips_through_json_types():
         ({"dense_knots": 0}, "dense fit"),
         ({"lr_dense": -1.0}, "lr-dense"),
         ({"carve": 1.5}, "carve"),
+        ({"snap_steps": -1}, "snap-steps"),
+        ({"lr_snap": -1.0}, "lr-snap"),
         ({"wisps": -1}, "wisps"),
         ({"export_frame": "world"}, "export frame"),
     ],

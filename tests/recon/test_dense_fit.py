@@ -170,9 +170,9 @@ def test_dense_fit_moves_the_groom_and_resumes_exactly(capture, tmp_path):
     from recon.fit import reconstruct
 
     # without the penetration correction and the carving no strand is removed:
-    # the grooms line up
+    # the grooms line up (and without stage 5c's own fit only stage 5 moves them)
     kw = dict(refine=RefineConfig(noise=0.0, wisps=0, duplicates=1, penetration=False),
-              carve=1.0)  # fmt: skip
+              carve=1.0, snap_steps=0)  # fmt: skip
     off = reconstruct(capture, tmp_path / "off", _config(dense_steps=0, **kw), progress=False)
     assert off.metrics["dense_fit"] is None and "dense_fit" not in off.metrics["history"]
     a = reconstruct(capture, tmp_path / "a", _config(**kw), progress=False)

@@ -88,9 +88,12 @@ def test_resume_after_an_interrupt_equals_an_uninterrupted_run(capture, tmp_path
     a = reconstruct(capture, tmp_path / "a", cfg, progress=False)
     assert (tmp_path / "a" / "geometry" / "lines.ply").is_file()
     assert a.metrics["geometry"]["points"] > 0 and a.metrics["geometry"]["voxels"] > 0
-    # stage 5c drops what the masks carve away from the grown groom
-    carve = a.metrics["carve"]
-    assert a.metrics["growth"]["strands"] == carve["strands"] == a.strands + carve["dropped"]
+    # stage 5c fits the grown strands the masks carve into them, then drops
+    # what they still carve away
+    snap, carve = a.metrics["snap"], a.metrics["carve"]
+    assert a.metrics["growth"]["strands"] == snap["strands"] == carve["strands"]
+    assert carve["strands"] == a.strands + carve["dropped"]
+    assert 0 < snap["fitted"] < snap["strands"] and snap["steps"] == 30
     assert a.strands > 0 and carve["dropped_fraction"] < 0.5
     assert {"line", "volume"} <= set(a.metrics["final_terms"])
     # a view's loss discounts it only as far as its mask disagrees with the hull
@@ -144,10 +147,12 @@ def test_prior_free_and_hairstyle_only_modes(capture, tmp_path):
     assert len(pts.metrics["history"]["strands"]) == round(6 * 3.125)  # the prior's step scale
     assert "h" not in load_file(str(pts.paths["codes"]))
     assert pts.metrics["prior"] == "none"
-    hs = reconstruct(capture, tmp_path / "h", _tiny_config(mode="hairstyle", carve=1.0),
+    hs = reconstruct(capture, tmp_path / "h",
+                     _tiny_config(mode="hairstyle", carve=1.0, snap_steps=0),
                      progress=False)  # fmt: skip
     assert "strands" not in hs.metrics["history"]
-    assert hs.metrics["carve"] is None  # --carve 1 keeps every strand
+    # --carve 1 keeps every strand, --snap-steps 0 moves none
+    assert hs.metrics["carve"] is None and hs.metrics["snap"] is None
     assert hs.strands > 1000 and pts.strands > 1000
 
 

@@ -1,4 +1,4 @@
-"""recon.geometry.growth and stage 5b (recon.stages.grow_strands): strands grown
+"""recon.geometry.growth and stage 5b (recon.geometry.growth.grow_strands): strands grown
 through the line field and the per-strand choice by evidence."""
 
 from __future__ import annotations
@@ -9,9 +9,8 @@ import torch
 from scipy.spatial import cKDTree
 
 from prior import GroomfitError
-from recon import stages
 from recon.geometry import HairGeometry
-from recon.geometry.growth import OrientationField, choose, evidence, grow, regrow
+from recon.geometry.growth import OrientationField, choose, evidence, grow, grow_strands, regrow
 from recon.geometry.volume import Volume
 
 VOXEL = 0.002
@@ -138,7 +137,7 @@ def test_stage_5b_keeps_a_confirmed_strand_and_replaces_a_contradicted_one(box):
     geo = HairGeometry(pts.astype(np.float32), tan.astype(np.float32), np.ones(len(pts), np.float32),
                        np.full(len(pts), 3), np.ones(len(pts), np.float32), vol)  # fmt: skip
     groom = np.stack([down, bent]).astype(np.float32)
-    out, summary = stages.grow_strands(groom, geo, None, penetration=False)
+    out, summary = grow_strands(groom, geo, None, penetration=False)
     assert out.shape == (2, 100, 3) and out.dtype == np.float32
     np.testing.assert_array_equal(out[0], groom[0])  # confirmed: kept as it was
     assert summary == {"strands": 2, "grown": 1, "grown_fraction": 0.5, "rejected_penetrating": 0}

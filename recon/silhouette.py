@@ -1,0 +1,216 @@
+"""Stage 5c: the hair masks' say on every dense strand.
+
+A strand of the groom must lie inside the hair silhouette wherever a view sees
+it. The dense fit (stage 5) moves the groom as a smooth field (48 x 64 scalp
+texels, 6 knots along the strand), so a strand that densification put in a gap
+between the hairs the photos show (sparse hair with the scalp visible between
+the strands, a wisp, a flyaway) is moved by nothing: its neighbours pull the
+field the other way. This stage gives each strand its own freedom, then drops
+what the masks still reject:
+
+* :func:`fit_to_masks`: each strand some masks disagree with gets offsets at
+  ``knots`` points along it (the root fixed, linear between knots, as the
+  dense field's knots), fitted by Adam to the distance of its points outside
+  the masks of the views that see them (Huber at 2 px of 512, the outside
+  loss's scale), kept out of the head. A strand inside every mask has no
+  gradient and does not move, so the stage changes hair the photos already
+  agree with by nothing.
+* :func:`carved_fraction` and :func:`carve_strands`: a strand more than half of
+  whose points more than one view still puts outside its mask is dropped (the
+  hair volume's tolerance of one wrong mask).
+
+In both, a view whose mask the others reject (trust below 1/2,
+:func:`voting_views`) has no say.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+from recon.dense_fit import knot_weights
+from recon.losses import huber
+from recon.project import ViewMaps, project, sample_maps, visibility
+
+__all__ = ["carve_strands", "carved_fraction", "fit_to_masks", "mask_distance", "voting_views"]
+
+# a view below this trust (recon.losses.robust_weights of its mask's disagreement:
+# three times the median) is one whose mask the others reject
+MIN_TRUST = 0.5
+# pixels (of 512) a point may lie outside a mask: the outside loss's Huber scale
+OUTSIDE_PX = 2.0
+
+
+def mask_distance(pts: torch.Tensor, view: ViewMaps) -> tuple[torch.Tensor, torch.Tensor]:
+    """For ``pts (n, m, 3)`` (fitting frame): ``(n, m)`` whether ``view`` sees
+    each point (in the image, not hidden by the head) and its distance to the
+    view's hair mask in pixels of 512 (0 inside; differentiable in ``pts``)."""
+    n, m, _ = pts.shape
+    h, w = view.size
+    uv, z = project(pts.reshape(-1, 3), view.camera)
+    unocc, _ = visibility(uv, z, view.head_depth)
+    d = sample_maps(view.outside[None], uv)[:, 0] * (512.0 / max(h, w))
+    return unocc.reshape(n, m), d.reshape(n, m)
+
+
+def voting_views(objective) -> list[ViewMaps]:
+    """The views of ``objective`` (a :class:`recon.objective.Objective`) whose
+    masks have a say: all but those the others reject (``view_trust`` below
+    1/2)."""
+    trust = objective.view_trust
+    return [
+        v for i, v in enumerate(objective.views) if trust is None or float(trust[i]) >= MIN_TRUST
+    ]
+
+
+@torch.no_grad()
+def carved_fraction(
+    strands: torch.Tensor, objective, k: int = 1, delta: float = OUTSIDE_PX, chunk: int = 8192
+) -> torch.Tensor:
+    """``(N,)`` the fraction of each strand's points that the masks carve away.
+
+    A point (every ``objective.index``-th of a strand) is carved when more
+    than ``k`` of the voting views (:func:`voting_views`) that see it put it
+    more than ``delta`` pixels (of 512) outside their hair mask: the rule of
+    the hair volume (:class:`recon.geometry.GeometryConfig`'s ``k``: a wrong
+    mask must not carve real hair). The fraction is over the points at least
+    one voting view sees (0 for a strand no view sees).
+
+    Args:
+        strands: ``(N, 100, 3)`` template frame.
+        objective: the fit's :class:`recon.objective.Objective` (its views,
+            trusts, scale and point index).
+    """
+    views = voting_views(objective)
+    out = []
+    for lo in range(0, len(strands), chunk):
+        pts = strands[lo : lo + chunk][:, objective.index].to(objective.scale) * objective.scale
+        n, m, _ = pts.shape
+        outside = torch.zeros(n, m, device=pts.device)
+        seen = torch.zeros(n, m, dtype=torch.bool, device=pts.device)
+        for view in views:
+            unocc, d = mask_distance(pts, view)
+            outside += ((d > delta) & unocc).float()
+            seen |= unocc
+        carved = (outside > k) & seen
+        out.append(carved.float().sum(1) / seen.float().sum(1).clamp_min(1.0))
+    return torch.cat(out) if out else torch.zeros(0)
+
+
+def _outside_cost(
+    pts: torch.Tensor, views: list[ViewMaps], seen: list[torch.Tensor]
+) -> torch.Tensor:
+    """``(n,)`` mean over each strand's points ``pts (n, m, 3)`` (fitting
+    frame) of the views' mean Huber distance outside their masks, each view
+    counting the points ``seen[v] (n, m)`` says it sees."""
+    total = torch.zeros(pts.shape[:2], dtype=pts.dtype, device=pts.device)
+    for view, sees in zip(views, seen, strict=True):
+        uv, _ = project(pts.reshape(-1, 3), view.camera)
+        d = sample_maps(view.outside[None], uv)[:, 0] * (512.0 / max(view.size))
+        total = total + huber(d, OUTSIDE_PX).reshape(sees.shape) * sees
+    return total.mean(1) / max(len(views), 1)
+
+
+def fit_to_masks(
+    points: np.ndarray, objective, *, steps: int = 30, lr: float = 0.1, knots: int = 6,
+    chunk: int = 8192, progress=None,
+) -> tuple[np.ndarray, dict]:  # fmt: skip
+    """Stage 5c, first half: move each strand of ``points (N, 100, 3)``
+    (template frame, metres) that the masks carve at all
+    (:func:`carved_fraction` > 0) into the hair masks on its own.
+
+    Per strand, ``(knots, 3)`` offsets (point 0, the root, never moves; linear
+    between knots, :func:`recon.dense_fit.knot_weights`) minimise the mean
+    Huber distance (pixels of 512) of its points outside the voting views'
+    masks plus the head penetration term (:func:`recon.losses.penetration_loss`
+    at ``objective.cfg.penetration_weight``; none without ``objective.sdf``), by ``steps`` Adam steps of
+    ``lr`` cm with a cosine decay to 0. A strand the fit leaves with a vertex
+    inside the head keeps its place.
+
+    Returns the groom ``(N, 100, 3)`` float32 and a summary for metrics.json
+    (the strands fitted, those put back, the displacement's quantiles in mm).
+    """
+    from prior.refine import inside_vertices
+
+    if steps < 1:
+        raise ValueError(f"steps must be >= 1, got {steps}")
+    t0 = time.perf_counter()
+    strands = torch.from_numpy(np.ascontiguousarray(points, dtype=np.float32))
+    views, sdf = voting_views(objective), objective.sdf
+    chosen = torch.nonzero(carved_fraction(strands, objective) > 0).squeeze(1)
+    weights = knot_weights(strands.shape[1], knots)  # (100, K)
+    sampled = weights[objective.index]
+    out = strands.clone()
+    moved = []
+    reverted = 0
+    for lo in range(0, len(chosen), chunk):
+        rows = chosen[lo : lo + chunk]
+        base = strands[rows]
+        start = base[:, objective.index]
+        with torch.no_grad():  # which views see a point: fixed while it moves (mm to a cm)
+            seen = [mask_distance(start * objective.scale, view)[0] for view in views]
+        offset = torch.zeros(len(rows), knots, 3, requires_grad=True)
+        opt = torch.optim.Adam([offset], lr=lr * 0.01)
+        decay = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
+        for _ in range(steps):
+            pts = start + torch.einsum("mk,nkc->nmc", sampled, offset)
+            loss = _outside_cost(pts * objective.scale, views, seen)
+            if sdf is not None:  # recon.losses.penetration_loss, per strand
+                inside = torch.relu(0.002 - sdf(pts[:, 1:].reshape(-1, 3))) * 1e3
+                pen = inside.square().reshape(len(rows), -1).mean(1)
+                loss = loss + objective.cfg.penetration_weight * pen
+            loss = loss.sum()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            decay.step()
+        with torch.no_grad():
+            new = base + torch.einsum("lk,nkc->nlc", weights, offset)
+            if sdf is not None:
+                back = inside_vertices(new, sdf).any(1) & ~inside_vertices(base, sdf).any(1)
+                new[back] = base[back]
+                reverted += int(back.sum())
+            out[rows] = new
+            moved.append((new - base).norm(dim=-1).amax(1))
+        if progress is not None:
+            progress(
+                f"{min(lo + chunk, len(chosen))} of {len(chosen)} strands fitted into the masks"
+            )
+    moved = torch.cat(moved) * 1e3 if moved else torch.zeros(0)
+
+    def quantile(q: float) -> float:
+        return round(float(moved.quantile(q)), 2) if len(moved) else 0.0
+
+    summary = {
+        "strands": len(strands), "fitted": len(chosen), "put_back": reverted, "steps": steps,
+        "moved_mm": {"median": quantile(0.5), "90%": quantile(0.9)},
+        "seconds": round(time.perf_counter() - t0, 3),
+    }  # fmt: skip
+    return out.numpy(), summary
+
+
+def carve_strands(points: np.ndarray, objective, threshold: float,
+                  k: int | None = None) -> tuple[np.ndarray, dict]:  # fmt: skip
+    """Stage 5c, second half: ``points (N, 100, 3)`` (template frame) without
+    the strands more than ``threshold`` of whose points the hair masks carve
+    away (:func:`carved_fraction`, tolerating ``k`` wrong masks: by default
+    the hair volume's, :class:`recon.geometry.GeometryConfig`).
+
+    A dense groom spread between sparse strands, or a strand standing off the
+    hair, does not lie inside the masks. Never drops every strand (the
+    summary's ``every_strand_carved`` says when the masks would). Returns the
+    kept strands and a summary for metrics.json."""
+    from recon.geometry import GeometryConfig
+
+    k = GeometryConfig().k if k is None else k
+    frac = carved_fraction(torch.from_numpy(np.ascontiguousarray(points)), objective, k).numpy()
+    drop = frac > threshold
+    every = bool(len(drop)) and bool(drop.all())
+    if every:
+        drop[:] = False
+    summary = {"strands": len(points), "dropped": int(drop.sum()),
+               "dropped_fraction": round(float(drop.mean()) if len(drop) else 0.0, 4),
+               "threshold": threshold, "k": k, "every_strand_carved": every}  # fmt: skip
+    return points[~drop], summary
