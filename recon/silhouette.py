@@ -31,7 +31,7 @@ import numpy as np
 import torch
 
 from recon.dense_fit import knot_weights
-from recon.losses import huber
+from recon.losses import huber, penetration_loss
 from recon.project import ViewMaps, project, sample_maps, visibility
 
 __all__ = ["carve_strands", "carved_fraction", "fit_to_masks", "mask_distance", "voting_views"]
@@ -125,9 +125,9 @@ def fit_to_masks(
     between knots, :func:`recon.dense_fit.knot_weights`) minimise the mean
     Huber distance (pixels of 512) of its points outside the voting views'
     masks plus the head penetration term (:func:`recon.losses.penetration_loss`
-    at ``objective.cfg.penetration_weight``; none without ``objective.sdf``), by ``steps`` Adam steps of
-    ``lr`` cm with a cosine decay to 0. A strand the fit leaves with a vertex
-    inside the head keeps its place.
+    at ``objective.cfg.penetration_weight``; none without ``objective.sdf``),
+    by ``steps`` Adam steps of ``lr`` cm with a cosine decay to 0. A strand
+    the fit leaves with a vertex inside the head keeps its place.
 
     Returns the groom ``(N, 100, 3)`` float32 and a summary for metrics.json
     (the strands fitted, those put back, the displacement's quantiles in mm).
@@ -156,12 +156,10 @@ def fit_to_masks(
         decay = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
         for _ in range(steps):
             pts = start + torch.einsum("mk,nkc->nmc", sampled, offset)
-            loss = _outside_cost(pts * objective.scale, views, seen)
-            if sdf is not None:  # recon.losses.penetration_loss, per strand
-                inside = torch.relu(0.002 - sdf(pts[:, 1:].reshape(-1, 3))) * 1e3
-                pen = inside.square().reshape(len(rows), -1).mean(1)
+            loss = _outside_cost(pts * objective.scale, views, seen).sum()
+            if sdf is not None:  # the mean over all points times n: per strand, its own mean
+                pen = penetration_loss(sdf(pts[:, 1:].reshape(-1, 3))) * len(rows)
                 loss = loss + objective.cfg.penetration_weight * pen
-            loss = loss.sum()
             opt.zero_grad()
             loss.backward()
             opt.step()

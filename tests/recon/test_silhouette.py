@@ -93,6 +93,13 @@ def test_a_fit_that_would_enter_the_head_keeps_the_strand_in_place():
     )
     out, summary = fit_to_masks(start.numpy(), obj, steps=60)
     assert summary["put_back"] == 1 and np.array_equal(out, start.numpy())
+    # a penetration term strong enough keeps it out of the head as it moves
+    obj = Objective(
+        views, torch.ones(3), head, ObjectiveConfig(point_stride=1, penetration_weight=1.0)
+    )
+    out, summary = fit_to_masks(start.numpy(), obj, steps=60)
+    assert summary["put_back"] == 0 and summary["moved_mm"]["median"] > 5.0
+    assert float(head(torch.from_numpy(out[0, 1:])).min()) > 0
 
 
 def test_the_masks_carve_strands_outside_them_but_not_for_one_wrong_mask():
