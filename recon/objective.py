@@ -35,10 +35,8 @@ from recon.project import (
     sample_maps,
     visibility,
 )
-from recon.silhouette import mask_distance
 
-__all__ = ["BilinearGuides", "Objective", "candidate_score", "drift", "outside_fraction",
-           "spread_views"]  # fmt: skip
+__all__ = ["BilinearGuides", "Objective", "candidate_score", "drift", "spread_views"]
 
 
 class BilinearGuides:
@@ -241,18 +239,3 @@ def drift(strands: torch.Tensor, anchor: torch.Tensor) -> torch.Tensor:
     """Mean squared distance (cm²) between strand points and the stage's
     starting strands ``(T, 100, 3)``: a trust region around the initialisation."""
     return ((strands - anchor) * 100.0).square().sum(-1).mean()
-
-
-@torch.no_grad()
-def outside_fraction(guides: torch.Tensor, objective: Objective) -> torch.Tensor:
-    """``(T,)`` fraction of each guide's unoccluded samples (over all views)
-    that lie more than 3 px (of 512) outside the hair mask."""
-    pts = guides[:, objective.index] * objective.scale
-    n = len(pts)
-    out = torch.zeros(n, device=pts.device)
-    seen = torch.zeros(n, device=pts.device)
-    for view in objective.views:
-        unocc, d = mask_distance(pts, view)
-        out += ((d > 3.0) & unocc).float().sum(1)
-        seen += unocc.float().sum(1)
-    return torch.where(seen > 0, out / seen.clamp_min(1), torch.zeros_like(out))

@@ -20,7 +20,8 @@ what the masks still reject:
   hair volume's tolerance of one wrong mask).
 
 In both, a view whose mask the others reject (trust below 1/2,
-:func:`voting_views`) has no say.
+:func:`voting_views`) has no say. :func:`outside_fraction` measures the same
+distance for the guides stage 3 prunes (:func:`recon.stages.prune_outside`).
 """
 
 from __future__ import annotations
@@ -34,7 +35,10 @@ from recon.dense_fit import knot_weights
 from recon.losses import huber, penetration_loss
 from recon.project import ViewMaps, project, sample_maps, visibility
 
-__all__ = ["carve_strands", "carved_fraction", "fit_to_masks", "mask_distance", "voting_views"]
+__all__ = [
+    "carve_strands", "carved_fraction", "fit_to_masks", "mask_distance", "outside_fraction",
+    "voting_views",
+]  # fmt: skip
 
 # a view below this trust (recon.losses.robust_weights of its mask's disagreement:
 # three times the median) is one whose mask the others reject
@@ -97,6 +101,21 @@ def carved_fraction(
         carved = (outside > k) & seen
         out.append(carved.float().sum(1) / seen.float().sum(1).clamp_min(1.0))
     return torch.cat(out) if out else torch.zeros(0)
+
+
+@torch.no_grad()
+def outside_fraction(guides: torch.Tensor, objective) -> torch.Tensor:
+    """``(T,)`` fraction of each guide's unoccluded samples (over all views)
+    that lie more than 3 px (of 512) outside the hair mask."""
+    pts = guides[:, objective.index] * objective.scale
+    n = len(pts)
+    out = torch.zeros(n, device=pts.device)
+    seen = torch.zeros(n, device=pts.device)
+    for view in objective.views:
+        unocc, d = mask_distance(pts, view)
+        out += ((d > 3.0) & unocc).float().sum(1)
+        seen += unocc.float().sum(1)
+    return torch.where(seen > 0, out / seen.clamp_min(1), torch.zeros_like(out))
 
 
 def _outside_cost(

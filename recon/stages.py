@@ -29,11 +29,11 @@ from recon.objective import (
     Objective,
     candidate_score,
     drift,
-    outside_fraction,
     spread_views,
 )
 from recon.optimise import RunState, optimise
 from recon.project import ViewMaps
+from recon.silhouette import outside_fraction
 
 __all__ = [
     "alignment",
