@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from recon.objective import BilinearGuides
+from tests.recon.views_scene import plane_view
 
 
 def test_bilinear_guides_match_densify_upsample():
@@ -46,31 +47,6 @@ def test_spread_views_picks_axes_far_apart():
     assert spread_views(cams, 40) == list(range(16))
 
 
-def _plane_view(size: int = 64, mask=None):
-    """A camera 0.5 m in front of the z = 0 plane (200 px focal: 2.5 mm per
-    pixel) and the maps of a hair mask (default the centre square, 8 cm
-    wide) measured at 0 degrees."""
-    import cv2
-    import numpy as np
-
-    from recon.camera import Camera
-    from recon.project import ViewMaps, orientation_field
-
-    k = [[200.0, 0, (size - 1) / 2], [0, 200.0, (size - 1) / 2], [0, 0, 1]]
-    cam = Camera("v.png", np.array(k), np.eye(3), np.array([0.0, 0.0, 0.5]), size, size)
-    if mask is None:
-        mask = np.zeros((size, size), bool)
-        mask[16:48, 16:48] = True
-    outside = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 5)
-    field = orientation_field(np.zeros((size, size)), np.ones((size, size)), mask)
-    vv, uu = np.nonzero(mask)
-    return ViewMaps(
-        camera=cam, field=field, outside=torch.from_numpy(outside.astype(np.float32)),
-        mask_pixels=torch.tensor(np.stack([uu, vv], 1), dtype=torch.float32),
-        head_depth=torch.full((size, size), float("inf")),
-    )  # fmt: skip
-
-
 def _straight_strands(angles_deg) -> torch.Tensor:
     """``(N, 100, 3)`` 16 cm strands in the z = 0 plane across the view's
     centre square (8 cm wide), at the given angles from the image's u axis,
@@ -97,7 +73,7 @@ def test_orientation_term_compares_the_strands_dominant_orientation():
     from recon.objective import Objective
     from recon.orientation.config import OrientationConfig
 
-    view = _plane_view()
+    view = plane_view()
     crossing = _straight_strands([25.0 if i % 2 else -25.0 for i in range(80)])
     combed = _straight_strands([0.0] * 80)
     wrong = _straight_strands([25.0] * 80)

@@ -11,8 +11,7 @@ from recon.config import ObjectiveConfig
 from recon.objective import Objective
 from recon.project import ViewMaps, orientation_field, project
 from recon.silhouette import carve_strands, carved_fraction, fit_to_masks, voting_views
-from tests.recon.test_objective import _plane_view
-from tests.recon.views_scene import camera
+from tests.recon.views_scene import camera, plane_view
 
 
 def _line_view(eye, truth: torch.Tensor, size: int = 128) -> ViewMaps:
@@ -105,7 +104,7 @@ def test_a_fit_that_would_enter_the_head_keeps_the_strand_in_place():
 def test_the_masks_carve_strands_outside_them_but_not_for_one_wrong_mask():
     # at 512 px (x 8 of this 64-px view) the outside distance tolerates 2 px
     empty = np.zeros((64, 64), bool)
-    views = [_plane_view(), _plane_view(), _plane_view(mask=empty)]  # the third mask is wrong
+    views = [plane_view(), plane_view(), plane_view(mask=empty)]  # the third mask is wrong
     obj = Objective(views, torch.ones(3), None, ObjectiveConfig(point_stride=1))
     t = torch.linspace(-0.03, 0.03, 100)[:, None]
     inside = torch.tensor([0.0, 0.01, 0.0]) + t * torch.tensor([1.0, 0.0, 0.0])

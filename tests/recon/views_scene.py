@@ -1,14 +1,17 @@
-"""Shared inputs of the strand-view, per-view-metric and report tests: small
-cameras, straight polylines, and a rendered curtain of strands in front of a
-head."""
+"""Shared inputs of the strand-view, per-view-metric, report, objective and
+silhouette tests: small cameras, straight polylines, a plane view with its
+fitting maps, and a rendered curtain of strands in front of a head."""
 
 import functools
 
+import cv2
 import numpy as np
+import torch
 import trimesh
 
 from recon.camera import Camera, look_at
 from recon.capture import View
+from recon.project import ViewMaps, orientation_field
 from recon.render import RenderConfig, make_scene, render_view
 
 
@@ -78,3 +81,22 @@ def curtain_scene():
             views.append(View(away, views[0].image, views[0].mask, away.stem))
             orients.append(orients[0])
     return strands, head, views, orients
+
+
+def plane_view(size: int = 64, mask=None):
+    """A camera 0.5 m in front of the z = 0 plane (200 px focal: 2.5 mm per
+    pixel) and the maps of a hair mask (default the centre square, 8 cm
+    wide) measured at 0 degrees."""
+    k = [[200.0, 0, (size - 1) / 2], [0, 200.0, (size - 1) / 2], [0, 0, 1]]
+    cam = Camera("v.png", np.array(k), np.eye(3), np.array([0.0, 0.0, 0.5]), size, size)
+    if mask is None:
+        mask = np.zeros((size, size), bool)
+        mask[16:48, 16:48] = True
+    outside = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 5)
+    field = orientation_field(np.zeros((size, size)), np.ones((size, size)), mask)
+    vv, uu = np.nonzero(mask)
+    return ViewMaps(
+        camera=cam, field=field, outside=torch.from_numpy(outside.astype(np.float32)),
+        mask_pixels=torch.tensor(np.stack([uu, vv], 1), dtype=torch.float32),
+        head_depth=torch.full((size, size), float("inf")),
+    )  # fmt: skip
