@@ -37,6 +37,7 @@ from recon.camera import Camera, from_pycolmap, to_pycolmap
 
 __all__ = [
     "SUPPORTED_MODELS",
+    "PINHOLE_MODELS",
     "distort",
     "project",
     "undistortion_maps",
@@ -67,7 +68,9 @@ _NUM_PARAMS = {
 SUPPORTED_MODELS: tuple[str, ...] = tuple(_NUM_PARAMS)
 """COLMAP camera models :func:`distort` and :func:`project` implement."""
 
-_PINHOLE_MODELS = ("SIMPLE_PINHOLE", "PINHOLE")
+PINHOLE_MODELS: tuple[str, ...] = ("SIMPLE_PINHOLE", "PINHOLE")
+"""The models without lens distortion (an undistorted capture's)."""
+
 # Below this squared normalised radius the fisheye angle uses its Taylor series
 # (atan(r)/r = 1 - r^2/3 + r^4/5), which keeps gradients finite on the axis.
 _SMALL_R2 = 1e-8
@@ -131,7 +134,7 @@ def distort(xy: torch.Tensor, model: str, dist: Sequence[float]) -> torch.Tensor
         raise GroomfitError(
             f"camera model {model} takes {_NUM_PARAMS[model]} distortion parameters, got {len(k)}"
         )
-    if model in _PINHOLE_MODELS:
+    if model in PINHOLE_MODELS:
         return xy
     r2 = (xy * xy).sum(-1, keepdim=True)
     if model == "SIMPLE_RADIAL":

@@ -13,7 +13,10 @@ The fitting (:mod:`recon.fit`) asks two questions of every view, every step:
   per-view maps (orientation field, distance to the hair mask) bilinearly at
   the projected positions, differentiably in the positions.
 
-Projection itself is :func:`recon.distortion.project`: the COLMAP camera
+Projection itself is :func:`recon.distortion.project`; :func:`project_views`
+and :func:`sample_views` do the same for every view at once (one matrix
+product and one ``grid_sample``, where a loop over 16 views spends most of
+its time in small tensor operations): the COLMAP camera
 models in torch (kornia's camera models cover the pinhole and OpenCV's
 radial-tangential model only, and captures come from COLMAP). Captures are
 undistorted on load (:func:`recon.capture.load_capture`), so in practice the
@@ -25,6 +28,7 @@ Conventions: pixel centres at integer coordinates (SPEC §2), ``uv = (u, v)``
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,14 +36,16 @@ import torch
 from torch.nn import functional as F
 
 from recon.camera import Camera
-from recon.distortion import project
+from recon.distortion import PINHOLE_MODELS, project
 
 __all__ = [
     "ViewMaps",
     "project",
+    "project_views",
     "head_depth",
     "visibility",
     "sample_maps",
+    "sample_views",
     "orientation_field",
     "reference_visibility",
     "nearest_points",
@@ -221,6 +227,57 @@ def sample_maps(maps: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
         maps[None].to(uv.dtype), grid, mode="bilinear", padding_mode="border", align_corners=True
     )
     return out[0, :, 0].T
+
+
+def project_views(
+    points: torch.Tensor, cameras: Sequence[Camera]
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Project ``points (N, 3)`` into every camera at once: ``uv (V, N, 2)``
+    pixels and ``depth (V, N)``, the values of :func:`project` per view.
+
+    Pinhole cameras (an undistorted capture's) take one matrix product with
+    their stacked ``(V, 3, 4)`` projections; any other model, :func:`project`
+    view by view. Differentiable in ``points``.
+    """
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"points must be (N, 3), got {tuple(points.shape)}")
+    if not cameras:
+        raise ValueError("project_views needs at least one camera")
+    if any(c.model not in PINHOLE_MODELS for c in cameras):
+        pairs = [project(points, c) for c in cameras]
+        return torch.stack([uv for uv, _ in pairs]), torch.stack([z for _, z in pairs])
+    rows = []
+    for c in cameras:  # u z, v z and z as rows acting on (x, y, z, 1), as project computes them
+        Rt = np.concatenate([c.R, c.t[:, None]], axis=1)
+        K = c.K
+        rows.append([K[0, 0] * Rt[0] + K[0, 1] * Rt[1] + K[0, 2] * Rt[2],
+                     K[1, 1] * Rt[1] + K[1, 2] * Rt[2], Rt[2]])  # fmt: skip
+    M = torch.as_tensor(np.asarray(rows), dtype=points.dtype, device=points.device)  # (V, 3, 4)
+    cam = torch.matmul(points, M[:, :, :3].transpose(1, 2)) + M[:, None, :, 3]  # (V, N, 3)
+    z = cam[..., 2]
+    zs = torch.where(z.abs() < 1e-9, torch.full_like(z, 1e-9), z)
+    return cam[..., :2] / zs[..., None], z
+
+
+def sample_views(maps: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
+    """Bilinear samples of each view's ``maps (V, C, H, W)`` at its own
+    ``uv (V, N, 2)`` -> ``(V, N, C)``: :func:`sample_maps` for every view in
+    one ``grid_sample`` (the views share one image size). Differentiable in
+    ``uv``."""
+    if maps.ndim != 4 or uv.ndim != 3 or uv.shape[2] != 2 or len(uv) != len(maps):
+        raise ValueError(
+            f"maps must be (V, C, H, W) and uv (V, N, 2), got {tuple(maps.shape)}, "
+            f"{tuple(uv.shape)}"
+        )
+    _, _, h, w = maps.shape
+    scale = torch.tensor(
+        [2.0 / max(w - 1, 1), 2.0 / max(h - 1, 1)], dtype=uv.dtype, device=uv.device
+    )
+    grid = (uv * scale - 1.0)[:, None]  # (V, 1, N, 2)
+    out = F.grid_sample(
+        maps.to(uv.dtype), grid, mode="bilinear", padding_mode="border", align_corners=True
+    )
+    return out[:, :, 0].transpose(1, 2)
 
 
 @torch.no_grad()

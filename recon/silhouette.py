@@ -20,8 +20,10 @@ what the masks still reject:
   hair volume's tolerance of one wrong mask).
 
 In both, a view whose mask the others reject (trust below 1/2,
-:func:`voting_views`) has no say. :func:`outside_fraction` measures the same
-distance for the guides stage 3 prunes (:func:`recon.stages.prune_outside`).
+:func:`voting_views`) has no say. :class:`MaskViews` measures points against
+every view's mask at once (:func:`recon.project.project_views`).
+:func:`outside_fraction` measures the same distance for the guides stage 3
+prunes (:func:`recon.stages.prune_outside`).
 """
 
 from __future__ import annotations
@@ -33,10 +35,10 @@ import torch
 
 from recon.dense_fit import knot_weights
 from recon.losses import huber, penetration_loss
-from recon.project import ViewMaps, project, sample_maps, visibility
+from recon.project import ViewMaps, project_views, sample_maps, sample_views, visibility
 
 __all__ = [
-    "carve_strands", "carved_fraction", "fit_to_masks", "mask_distance", "outside_fraction",
+    "MaskViews", "carve_strands", "carved_fraction", "fit_to_masks", "outside_fraction",
     "voting_views",
 ]  # fmt: skip
 
@@ -47,16 +49,57 @@ MIN_TRUST = 0.5
 OUTSIDE_PX = 2.0
 
 
-def mask_distance(pts: torch.Tensor, view: ViewMaps) -> tuple[torch.Tensor, torch.Tensor]:
-    """For ``pts (n, m, 3)`` (fitting frame): ``(n, m)`` whether ``view`` sees
-    each point (in the image, not hidden by the head) and its distance to the
-    view's hair mask in pixels of 512 (0 inside; differentiable in ``pts``)."""
-    n, m, _ = pts.shape
-    h, w = view.size
-    uv, z = project(pts.reshape(-1, 3), view.camera)
-    unocc, _ = visibility(uv, z, view.head_depth)
-    d = sample_maps(view.outside[None], uv)[:, 0] * (512.0 / max(h, w))
-    return unocc.reshape(n, m), d.reshape(n, m)
+class MaskViews:
+    """The hair masks of some views, for measuring points against all at once.
+
+    Args:
+        views: the :class:`recon.project.ViewMaps` (at least one).
+    """
+
+    def __init__(self, views: list[ViewMaps]) -> None:
+        if not views:
+            raise ValueError("MaskViews needs at least one view")
+        self.views = list(views)
+        self.cameras = [v.camera for v in self.views]
+        self.px = [512.0 / max(v.size) for v in self.views]  # pixels of 512 per pixel
+        # the distance (pixels of 512) and its Huber penalty, each (V, 1, H, W) for one
+        # grid_sample over all views; views of other sizes sample one by one
+        distance = [v.outside[None] * px for v, px in zip(self.views, self.px, strict=True)]
+        penalty = [huber(d, OUTSIDE_PX) for d in distance]
+        same = len({v.size for v in self.views}) == 1
+        self.distance_maps = torch.stack(distance) if same else distance
+        self.penalty_maps = torch.stack(penalty) if same else penalty
+
+    def __len__(self) -> int:
+        return len(self.views)
+
+    def distance(self, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """For ``pts (P, 3)`` (fitting frame): ``uv (V, P, 2)``, depth ``(V, P)``
+        and each view's distance to its hair mask ``(V, P)`` in pixels of 512
+        (0 inside)."""
+        uv, z = project_views(pts, self.cameras)
+        return uv, z, self._sample(self.distance_maps, uv)
+
+    def penalty(self, pts: torch.Tensor) -> torch.Tensor:
+        """``(V, P)`` the Huber penalty (:func:`recon.losses.huber` at
+        ``OUTSIDE_PX``) of each view's mask distance at ``pts (P, 3)``, read
+        bilinearly from a map of the penalty; differentiable in ``pts``."""
+        return self._sample(self.penalty_maps, project_views(pts, self.cameras)[0])
+
+    @staticmethod
+    def _sample(maps, uv: torch.Tensor) -> torch.Tensor:
+        if isinstance(maps, torch.Tensor):
+            return sample_views(maps, uv)[..., 0]
+        return torch.stack([sample_maps(m, uv[i])[:, 0] for i, m in enumerate(maps)])
+
+    @torch.no_grad()
+    def seen(self, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """For ``pts (P, 3)``: ``(V, P)`` whether each view sees each point (in
+        the image, not hidden by the head) and its distance to the mask."""
+        uv, z, d = self.distance(pts)
+        unocc = torch.stack([visibility(uv[i], z[i], v.head_depth)[0]
+                             for i, v in enumerate(self.views)])  # fmt: skip
+        return unocc, d
 
 
 def voting_views(objective) -> list[ViewMaps]:
@@ -88,16 +131,16 @@ def carved_fraction(
             trusts, scale and point index).
     """
     views = voting_views(objective)
+    if not views:
+        return torch.zeros(len(strands))
+    masks = MaskViews(views)
     out = []
     for lo in range(0, len(strands), chunk):
         pts = strands[lo : lo + chunk][:, objective.index].to(objective.scale) * objective.scale
         n, m, _ = pts.shape
-        outside = torch.zeros(n, m, device=pts.device)
-        seen = torch.zeros(n, m, dtype=torch.bool, device=pts.device)
-        for view in views:
-            unocc, d = mask_distance(pts, view)
-            outside += ((d > delta) & unocc).float()
-            seen |= unocc
+        unocc, d = masks.seen(pts.reshape(-1, 3))
+        outside = ((d > delta) & unocc).sum(0).reshape(n, m)
+        seen = unocc.any(0).reshape(n, m)
         carved = (outside > k) & seen
         out.append(carved.float().sum(1) / seen.float().sum(1).clamp_min(1.0))
     return torch.cat(out) if out else torch.zeros(0)
@@ -108,33 +151,25 @@ def outside_fraction(guides: torch.Tensor, objective) -> torch.Tensor:
     """``(T,)`` fraction of each guide's unoccluded samples (over all views)
     that lie more than 3 px (of 512) outside the hair mask."""
     pts = guides[:, objective.index] * objective.scale
-    n = len(pts)
-    out = torch.zeros(n, device=pts.device)
-    seen = torch.zeros(n, device=pts.device)
-    for view in objective.views:
-        unocc, d = mask_distance(pts, view)
-        out += ((d > 3.0) & unocc).float().sum(1)
-        seen += unocc.float().sum(1)
+    n, m, _ = pts.shape
+    unocc, d = MaskViews(objective.views).seen(pts.reshape(-1, 3))
+    out = ((d > 3.0) & unocc).float().sum(0).reshape(n, m).sum(1)
+    seen = unocc.float().sum(0).reshape(n, m).sum(1)
     return torch.where(seen > 0, out / seen.clamp_min(1), torch.zeros_like(out))
 
 
-def _outside_cost(
-    pts: torch.Tensor, views: list[ViewMaps], seen: list[torch.Tensor]
-) -> torch.Tensor:
+def _outside_cost(pts: torch.Tensor, masks: MaskViews, seen: torch.Tensor) -> torch.Tensor:
     """``(n,)`` mean over each strand's points ``pts (n, m, 3)`` (fitting
     frame) of the views' mean Huber distance outside their masks, each view
-    counting the points ``seen[v] (n, m)`` says it sees."""
-    total = torch.zeros(pts.shape[:2], dtype=pts.dtype, device=pts.device)
-    for view, sees in zip(views, seen, strict=True):
-        uv, _ = project(pts.reshape(-1, 3), view.camera)
-        d = sample_maps(view.outside[None], uv)[:, 0] * (512.0 / max(view.size))
-        total = total + huber(d, OUTSIDE_PX).reshape(sees.shape) * sees
-    return total.mean(1) / max(len(views), 1)
+    counting the points ``seen (V, n m)`` says it sees."""
+    n, m, _ = pts.shape
+    total = (masks.penalty(pts.reshape(-1, 3)) * seen).sum(0).reshape(n, m)
+    return total.mean(1) / len(masks)
 
 
 def fit_to_masks(
     points: np.ndarray, objective, *, steps: int = 30, lr: float = 0.1, knots: int = 6,
-    chunk: int = 8192, progress=None,
+    groups: int = 2, chunk: int = 8192, progress=None,
 ) -> tuple[np.ndarray, dict]:  # fmt: skip
     """Stage 5c, first half: move each strand of ``points (N, 100, 3)``
     (template frame, metres) that the masks carve at all
@@ -148,17 +183,25 @@ def fit_to_masks(
     by ``steps`` Adam steps of ``lr`` cm with a cosine decay to 0. A strand
     the fit leaves with a vertex inside the head keeps its place.
 
+    The objective's points along a strand are split into ``groups``
+    interleaved groups and each step fits one group in turn (every
+    ``groups``-th point, from the step's number modulo ``groups``): each step
+    costs a ``groups``-th as much, and every point has its say every
+    ``groups`` steps (on the bench's sintel, two groups halve the time and
+    change F1 by 0.003; a fixed half of the points costs 0.015).
+
     Returns the groom ``(N, 100, 3)`` float32 and a summary for metrics.json
     (the strands fitted, those put back, the displacement's quantiles in mm).
     """
     from prior.refine import inside_vertices
 
-    if steps < 1:
-        raise ValueError(f"steps must be >= 1, got {steps}")
+    if steps < 1 or groups < 1:
+        raise ValueError(f"steps and groups must be >= 1, got {steps} and {groups}")
     t0 = time.perf_counter()
     strands = torch.from_numpy(np.ascontiguousarray(points, dtype=np.float32))
     views, sdf = voting_views(objective), objective.sdf
     chosen = torch.nonzero(carved_fraction(strands, objective) > 0).squeeze(1)
+    masks = MaskViews(views) if views else None
     weights = knot_weights(strands.shape[1], knots)  # (100, K)
     sampled = weights[objective.index]
     out = strands.clone()
@@ -168,14 +211,18 @@ def fit_to_masks(
         rows = chosen[lo : lo + chunk]
         base = strands[rows]
         start = base[:, objective.index]
-        with torch.no_grad():  # which views see a point: fixed while it moves (mm to a cm)
-            seen = [mask_distance(start * objective.scale, view)[0] for view in views]
+        # which views see a point: fixed while it moves (mm to a cm)
+        seen = masks.seen((start * objective.scale).reshape(-1, 3))[0].float()
+        seen = seen.reshape(len(masks), len(rows), -1)
+        split = [(start[:, g::groups], sampled[g::groups],
+                  seen[:, :, g::groups].reshape(len(masks), -1)) for g in range(groups)]  # fmt: skip
         offset = torch.zeros(len(rows), knots, 3, requires_grad=True)
         opt = torch.optim.Adam([offset], lr=lr * 0.01)
         decay = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
-        for _ in range(steps):
-            pts = start + torch.einsum("mk,nkc->nmc", sampled, offset)
-            loss = _outside_cost(pts * objective.scale, views, seen).sum()
+        for step in range(steps):
+            at, weights_at, seen_at = split[step % groups]
+            pts = at + torch.einsum("mk,nkc->nmc", weights_at, offset)
+            loss = _outside_cost(pts * objective.scale, masks, seen_at).sum()
             if sdf is not None:  # the mean over all points times n: per strand, its own mean
                 pen = penetration_loss(sdf(pts[:, 1:].reshape(-1, 3))) * len(rows)
                 loss = loss + objective.cfg.penetration_weight * pen
@@ -202,6 +249,7 @@ def fit_to_masks(
 
     summary = {
         "strands": len(strands), "fitted": len(chosen), "put_back": reverted, "steps": steps,
+        "groups": groups,
         "moved_mm": {"median": quantile(0.5), "90%": quantile(0.9)},
         "seconds": round(time.perf_counter() - t0, 3),
     }  # fmt: skip

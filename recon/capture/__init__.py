@@ -75,14 +75,13 @@ from recon.capture.photos import (
     require_masks,
 )
 from recon.capture.transforms_json import transforms_entries
-from recon.distortion import SUPPORTED_MODELS, pycolmap_undistortion_maps
+from recon.distortion import PINHOLE_MODELS, SUPPORTED_MODELS, pycolmap_undistortion_maps
 
 if TYPE_CHECKING:
     from recon.align import HeadAlignment
 
 __all__ = ["FULL_MASK", "IMAGE_EXTENSIONS", "MIN_VIEWS", "Capture", "View", "load_capture"]
 
-_PINHOLE_MODELS = ("SIMPLE_PINHOLE", "PINHOLE")
 _READERS = {"colmap": colmap_entries, "transforms": transforms_entries, "npz": npz_entries}
 
 
@@ -176,7 +175,7 @@ def _finish_camera(stem: str, path: Path, built, undistort: bool, cache: dict):
     model = cam.model.name if hasattr(cam.model, "name") else str(cam.model)
     pose = pycolmap.Rigid3d(pycolmap.Rotation3d(R), t)
     name = path.name
-    if model in _PINHOLE_MODELS:
+    if model in PINHOLE_MODELS:
         camera = from_pycolmap(cam, name, pose)
         return replace(camera, R=R, t=t), None
     if model not in SUPPORTED_MODELS:

@@ -1,5 +1,6 @@
 """recon.project: visibility against the loop reference, bilinear sampling,
-nearest points against brute force, head depth of a sphere."""
+all views at once against one view at a time, nearest points against brute
+force, head depth of a sphere."""
 
 from __future__ import annotations
 
@@ -14,10 +15,58 @@ from recon.project import (
     head_depth,
     nearest_points,
     orientation_field,
+    project,
+    project_views,
     reference_visibility,
     sample_maps,
+    sample_views,
     visibility,
 )
+
+
+def _cameras(model: str = "PINHOLE", dist: tuple[float, ...] = ()) -> list[Camera]:
+    """Three views of the origin from 0.5 m, with a skewed, off-centre K."""
+    K = np.array([[300.0, 2.0, 40.0], [0.0, 310.0, 30.0], [0.0, 0.0, 1.0]])
+    cams = []
+    for i, eye in enumerate([(0.0, 0.1, 0.5), (0.5, 0.0, 0.1), (-0.3, 0.2, -0.4)]):
+        R, t = look_at(eye, (0.0, 0.0, 0.0))
+        cams.append(Camera(f"c{i}", K, R, t, 60, 80, model=model, dist=dist))
+    return cams
+
+
+@pytest.mark.parametrize("model, dist", [("PINHOLE", ()), ("OPENCV", (0.1, -0.05, 1e-3, 2e-3))])
+def test_project_views_matches_project_per_view(model, dist):
+    g = torch.Generator().manual_seed(0)
+    pts = (torch.rand(50, 3, generator=g, dtype=torch.float64) - 0.5) * 0.1
+    cams = _cameras(model, dist)
+    uv, z = project_views(pts, cams)
+    assert uv.shape == (3, 50, 2) and z.shape == (3, 50)
+    for i, cam in enumerate(cams):
+        ref_uv, ref_z = project(pts, cam)
+        torch.testing.assert_close(uv[i], ref_uv, rtol=0, atol=1e-9)
+        torch.testing.assert_close(z[i], ref_z, rtol=0, atol=1e-12)
+    small = pts[:4].clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda p: project_views(p, cams)[0], (small,))
+    with pytest.raises(ValueError):
+        project_views(pts[None], cams)
+    with pytest.raises(ValueError):
+        project_views(pts, [])
+
+
+def test_sample_views_matches_sample_maps_per_view():
+    g = torch.Generator().manual_seed(2)
+    maps = torch.rand(3, 2, 6, 8, generator=g, dtype=torch.float64)
+    uv = torch.rand(3, 20, 2, generator=g, dtype=torch.float64) * torch.tensor([9.0, 7.0]) - 0.5
+    out = sample_views(maps, uv)
+    assert out.shape == (3, 20, 2)
+    for i in range(3):
+        torch.testing.assert_close(out[i], sample_maps(maps[i], uv[i]), rtol=0, atol=1e-12)
+    small = uv[:, :3].clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda p: sample_views(maps, p), (small,))
+    with pytest.raises(ValueError):
+        sample_views(maps[0], uv)
+    with pytest.raises(ValueError):
+        sample_views(maps, uv[:2])
 
 
 def test_orientation_field_doubles_the_angle_and_masks():

@@ -9,8 +9,15 @@ import torch
 
 from recon.config import ObjectiveConfig
 from recon.objective import Objective
-from recon.project import ViewMaps, orientation_field, project
-from recon.silhouette import carve_strands, carved_fraction, fit_to_masks, voting_views
+from recon.project import ViewMaps, orientation_field, project, sample_maps, visibility
+from recon.silhouette import (
+    OUTSIDE_PX,
+    MaskViews,
+    carve_strands,
+    carved_fraction,
+    fit_to_masks,
+    voting_views,
+)
 from tests.recon.views_scene import camera, plane_view
 
 
@@ -58,8 +65,15 @@ def test_a_strand_between_the_hairs_the_masks_show_moves_onto_them():
     assert summary["fitted"] == 1 and summary["strands"] == 2 and summary["put_back"] == 0
     assert summary["moved_mm"]["median"] == pytest.approx(np.linalg.norm(out[0] - strands[0].numpy(), axis=-1).max() * 1e3, abs=0.01)  # fmt: skip
     assert float(carved_fraction(torch.from_numpy(out), obj)[0]) == 0.0
+    # one group of points per step in turn (the default is two) reaches the masks as well
+    for groups in (1, 3):
+        other, summary = fit_to_masks(strands.numpy(), obj, steps=60, groups=groups)
+        assert np.linalg.norm(other[0, :, [0, 2]], axis=0).max() < 2.5e-3
+        assert summary["groups"] == groups
     with pytest.raises(ValueError, match="steps"):
         fit_to_masks(strands.numpy(), obj, steps=0)
+    with pytest.raises(ValueError, match="groups"):
+        fit_to_masks(strands.numpy(), obj, groups=0)
 
 
 def test_a_mask_the_others_reject_has_no_say_in_the_fit():
@@ -129,3 +143,29 @@ def test_the_masks_carve_strands_outside_them_but_not_for_one_wrong_mask():
     kept, summary = carve_strands(strands.numpy()[2:], obj, 0.5)
     assert len(kept) == 1 and summary["dropped"] == 0 and summary["every_strand_carved"]
     assert not carve_strands(strands.numpy(), obj, 0.5)[1]["every_strand_carved"]
+
+
+def test_mask_views_measure_every_view_at_once_as_one_at_a_time():
+    views, strands = _sparse_scene()
+    small = _line_view((0.2, -0.1, 0.45), strands[1], size=96)  # another image size
+    pts = strands.reshape(-1, 3)[::7]
+    for group in (views, [*views, small]):
+        masks = MaskViews(group)
+        assert isinstance(masks.distance_maps, torch.Tensor) == (group is views)
+        uv, z, d = masks.distance(pts)
+        unocc, d_seen = masks.seen(pts)
+        pen = masks.penalty(pts)
+        assert torch.equal(d, d_seen)
+        for i, view in enumerate(group):
+            ref_uv, ref_z = project(pts, view.camera)
+            ref_d = sample_maps(view.outside[None], ref_uv)[:, 0] * 512.0 / max(view.size)
+            torch.testing.assert_close(d[i], ref_d, rtol=1e-5, atol=1e-4)
+            assert torch.equal(unocc[i], visibility(ref_uv, ref_z, view.head_depth)[0])
+            inside = ref_d == 0  # all four pixels around the point in the mask
+            assert bool((pen[i] >= 0).all()) and bool((pen[i][inside] == 0).all())
+        far = d > OUTSIDE_PX + 8.0 * 2  # beyond the quadratic zone by two pixels of this view
+        # where the penalty is linear in the distance, reading its map is exact
+        torch.testing.assert_close(pen[far], d[far] - OUTSIDE_PX / 2, rtol=1e-5, atol=1e-4)
+        assert bool(far.any())
+    with pytest.raises(ValueError):
+        MaskViews([])
