@@ -12,9 +12,9 @@ what the masks still reject:
   ``knots`` points along it (the root fixed, linear between knots, as the
   dense field's knots), fitted by Adam to the distance of its points outside
   the masks of the views that see them (Huber at 2 px of 512, the outside
-  loss's scale), kept out of the head. A strand inside every mask has no
-  gradient and does not move, so the stage changes hair the photos already
-  agree with by nothing.
+  loss's scale) and to the views' orientation fields, kept out of the head.
+  A strand inside every mask is not fitted and does not move, so the stage
+  changes hair the photos already agree with by nothing.
 * :func:`carved_fraction` and :func:`carve_strands`: a strand more than half of
   whose points more than one view still puts outside its mask is dropped (the
   hair volume's tolerance of one wrong mask).
@@ -69,6 +69,9 @@ class MaskViews:
         same = len({v.size for v in self.views}) == 1
         self.distance_maps = torch.stack(distance) if same else distance
         self.penalty_maps = torch.stack(penalty) if same else penalty
+        # (V, 3, H, W) orientation fields, [w, w cos 2θ, w sin 2θ] (recon.project.orientation_field)
+        field = [v.field for v in self.views]
+        self.field_maps = torch.stack(field) if same else field
 
     def __len__(self) -> int:
         return len(self.views)
@@ -80,26 +83,31 @@ class MaskViews:
         uv, z = project_views(pts, self.cameras)
         return uv, z, self._sample(self.distance_maps, uv)
 
-    def penalty(self, pts: torch.Tensor) -> torch.Tensor:
-        """``(V, P)`` the Huber penalty (:func:`recon.losses.huber` at
-        ``OUTSIDE_PX``) of each view's mask distance at ``pts (P, 3)``, read
-        bilinearly from a map of the penalty; differentiable in ``pts``."""
-        return self._sample(self.penalty_maps, project_views(pts, self.cameras)[0])
+    def penalty(self, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """For ``pts (P, 3)`` (fitting frame): ``(V, P)`` the Huber penalty
+        (:func:`recon.losses.huber` at ``OUTSIDE_PX``) of each view's mask
+        distance, read bilinearly from a map of the penalty, and ``(V, P, 3)``
+        each view's orientation field there; differentiable in ``pts``."""
+        uv = project_views(pts, self.cameras)[0]
+        return self._sample(self.penalty_maps, uv), uv, self._sample(self.field_maps, uv, 3)
 
     @staticmethod
-    def _sample(maps, uv: torch.Tensor) -> torch.Tensor:
+    def _sample(maps, uv: torch.Tensor, channels: int = 1) -> torch.Tensor:
         if isinstance(maps, torch.Tensor):
-            return sample_views(maps, uv)[..., 0]
-        return torch.stack([sample_maps(m, uv[i])[:, 0] for i, m in enumerate(maps)])
+            out = sample_views(maps, uv)
+        else:
+            out = torch.stack([sample_maps(m, uv[i]) for i, m in enumerate(maps)])
+        return out[..., 0] if channels == 1 else out
 
     @torch.no_grad()
-    def seen(self, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def seen(self, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """For ``pts (P, 3)``: ``(V, P)`` whether each view sees each point (in
-        the image, not hidden by the head) and its distance to the mask."""
+        the image, not hidden by the head), whether it is in the front layer
+        of these points (:func:`recon.project.visibility`: what a photo's
+        orientation shows) and its distance to the mask."""
         uv, z, d = self.distance(pts)
-        unocc = torch.stack([visibility(uv[i], z[i], v.head_depth)[0]
-                             for i, v in enumerate(self.views)])  # fmt: skip
-        return unocc, d
+        both = [visibility(uv[i], z[i], v.head_depth) for i, v in enumerate(self.views)]
+        return torch.stack([u for u, _ in both]), torch.stack([f for _, f in both]), d
 
 
 def voting_views(objective) -> list[ViewMaps]:
@@ -138,7 +146,7 @@ def carved_fraction(
     for lo in range(0, len(strands), chunk):
         pts = strands[lo : lo + chunk][:, objective.index].to(objective.scale) * objective.scale
         n, m, _ = pts.shape
-        unocc, d = masks.seen(pts.reshape(-1, 3))
+        unocc, _, d = masks.seen(pts.reshape(-1, 3))
         outside = ((d > delta) & unocc).sum(0).reshape(n, m)
         seen = unocc.any(0).reshape(n, m)
         carved = (outside > k) & seen
@@ -152,19 +160,35 @@ def outside_fraction(guides: torch.Tensor, objective) -> torch.Tensor:
     that lie more than 3 px (of 512) outside the hair mask."""
     pts = guides[:, objective.index] * objective.scale
     n, m, _ = pts.shape
-    unocc, d = MaskViews(objective.views).seen(pts.reshape(-1, 3))
+    unocc, _, d = MaskViews(objective.views).seen(pts.reshape(-1, 3))
     out = ((d > 3.0) & unocc).float().sum(0).reshape(n, m).sum(1)
     seen = unocc.float().sum(0).reshape(n, m).sum(1)
     return torch.where(seen > 0, out / seen.clamp_min(1), torch.zeros_like(out))
 
 
-def _outside_cost(pts: torch.Tensor, masks: MaskViews, seen: torch.Tensor) -> torch.Tensor:
-    """``(n,)`` mean over each strand's points ``pts (n, m, 3)`` (fitting
-    frame) of the views' mean Huber distance outside their masks, each view
-    counting the points ``seen (V, n m)`` says it sees."""
+def _mask_cost(pts: torch.Tensor, masks: MaskViews, seen: torch.Tensor, front: torch.Tensor,
+               orientation: float) -> torch.Tensor:  # fmt: skip
+    """``(n,)`` per strand of ``pts (n, m, 3)`` (fitting frame): the mean over
+    its points and the views of the Huber distance outside the masks (each
+    view counting the points ``seen (V, n, m)`` says it sees), plus
+    ``orientation`` times the mean orientation error of its segments (between
+    consecutive points, both in a view's front layer ``front (V, n, m)``)
+    against the view's field at their ends (:func:`recon.losses.orientation_loss`'s
+    ``w sin²``)."""
     n, m, _ = pts.shape
-    total = (masks.penalty(pts.reshape(-1, 3)) * seen).sum(0).reshape(n, m)
-    return total.mean(1) / len(masks)
+    v = len(masks)
+    penalty, uv, field = masks.penalty(pts.reshape(-1, 3))
+    cost = (penalty.reshape(v, n, m) * seen).sum(0).mean(1) / v
+    if orientation <= 0 or m < 2:
+        return cost
+    uv, field = uv.reshape(v, n, m, 2), field.reshape(v, n, m, 3)
+    d = uv[:, :, 1:] - uv[:, :, :-1]
+    f = 0.5 * (field[:, :, 1:] + field[:, :, :-1])
+    dx, dy = d[..., 0], d[..., 1]
+    n2 = dx * dx + dy * dy + 0.01  # a segment seen end-on has no angle
+    sin2 = 0.5 * (f[..., 0] - (dx * dx - dy * dy) / n2 * f[..., 1] - 2 * dx * dy / n2 * f[..., 2])
+    both = front[:, :, 1:] & front[:, :, :-1]
+    return cost + orientation * (sin2 * both).sum(0).mean(1) / v
 
 
 def fit_to_masks(
@@ -178,10 +202,17 @@ def fit_to_masks(
     Per strand, ``(knots, 3)`` offsets (point 0, the root, never moves; linear
     between knots, :func:`recon.dense_fit.knot_weights`) minimise the mean
     Huber distance (pixels of 512) of its points outside the voting views'
-    masks plus the head penetration term (:func:`recon.losses.penetration_loss`
-    at ``objective.cfg.penetration_weight``; none without ``objective.sdf``),
-    by ``steps`` Adam steps of ``lr`` cm with a cosine decay to 0. A strand
-    the fit leaves with a vertex inside the head keeps its place.
+    masks, plus the mean orientation error (``w sin²``) of its segments in
+    each view's front layer against the view's orientation field, weighted
+    against the distance as the fit weighs them (``orientation_weight /
+    outside_weight`` of ``objective.cfg``, 5 by default: 30 degrees off
+    costs as much as 1.25 px outside), plus the head penetration term
+    (:func:`recon.losses.penetration_loss` at ``penetration_weight``; none
+    without ``objective.sdf``), by ``steps`` Adam steps of ``lr`` cm with a
+    cosine decay to 0. Which points a view sees, and which are in its front
+    layer (of the strands fitted together, ``chunk`` at a time), is fixed at
+    the start. A strand the fit leaves with a vertex inside the head keeps
+    its place.
 
     The objective's points along a strand are split into ``groups``
     interleaved groups and each step fits one group in turn (every
@@ -202,6 +233,8 @@ def fit_to_masks(
     views, sdf = voting_views(objective), objective.sdf
     chosen = torch.nonzero(carved_fraction(strands, objective) > 0).squeeze(1)
     masks = MaskViews(views) if views else None
+    cfg = objective.cfg  # the orientation term against the outside one, as in the fit
+    orientation = cfg.orientation_weight / cfg.outside_weight if cfg.outside_weight > 0 else 0.0
     weights = knot_weights(strands.shape[1], knots)  # (100, K)
     sampled = weights[objective.index]
     out = strands.clone()
@@ -212,17 +245,18 @@ def fit_to_masks(
         base = strands[rows]
         start = base[:, objective.index]
         # which views see a point: fixed while it moves (mm to a cm)
-        seen = masks.seen((start * objective.scale).reshape(-1, 3))[0].float()
-        seen = seen.reshape(len(masks), len(rows), -1)
-        split = [(start[:, g::groups], sampled[g::groups],
-                  seen[:, :, g::groups].reshape(len(masks), -1)) for g in range(groups)]  # fmt: skip
+        seen, front, _ = masks.seen((start * objective.scale).reshape(-1, 3))
+        seen = seen.float().reshape(len(masks), len(rows), -1)
+        front = front.reshape(seen.shape)
+        split = [(start[:, g::groups], sampled[g::groups], seen[:, :, g::groups],
+                  front[:, :, g::groups]) for g in range(groups)]  # fmt: skip
         offset = torch.zeros(len(rows), knots, 3, requires_grad=True)
         opt = torch.optim.Adam([offset], lr=lr * 0.01)
         decay = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
         for step in range(steps):
-            at, weights_at, seen_at = split[step % groups]
+            at, weights_at, seen_at, front_at = split[step % groups]
             pts = at + torch.einsum("mk,nkc->nmc", weights_at, offset)
-            loss = _outside_cost(pts * objective.scale, masks, seen_at).sum()
+            loss = _mask_cost(pts * objective.scale, masks, seen_at, front_at, orientation).sum()
             if sdf is not None:  # the mean over all points times n: per strand, its own mean
                 pen = penetration_loss(sdf(pts[:, 1:].reshape(-1, 3))) * len(rows)
                 loss = loss + objective.cfg.penetration_weight * pen

@@ -23,7 +23,8 @@ from tests.recon.views_scene import camera, plane_view
 
 def _line_view(eye, truth: torch.Tensor, size: int = 128) -> ViewMaps:
     """A ``size``-px camera at ``eye`` looking at the origin (0.5 mm per pixel
-    of 512 at 0.5 m) whose hair mask is ``truth (L, 3)`` drawn 1 px wide."""
+    of 512 at 0.5 m) whose hair mask is ``truth (L, 3)`` (a straight line)
+    drawn 1 px wide, with the line's orientation."""
     cam = camera(size, 2.0 * size, eye)
     uv, _ = project(truth, cam)
     mask = np.zeros((size, size), np.uint8)
@@ -31,8 +32,10 @@ def _line_view(eye, truth: torch.Tensor, size: int = 128) -> ViewMaps:
     mask = mask.astype(bool)
     outside = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 5)
     vv, uu = np.nonzero(mask)
+    du, dv = (uv[-1] - uv[0]).tolist()
+    theta = np.full(mask.shape, np.arctan2(dv, du))
     return ViewMaps(
-        camera=cam, field=orientation_field(np.zeros(mask.shape), np.ones(mask.shape), mask),
+        camera=cam, field=orientation_field(theta, np.ones(mask.shape), mask),
         outside=torch.from_numpy(outside.astype(np.float32)),
         mask_pixels=torch.tensor(np.stack([uu, vv], 1), dtype=torch.float32),
         head_depth=torch.full(mask.shape, float("inf")),
@@ -153,14 +156,17 @@ def test_mask_views_measure_every_view_at_once_as_one_at_a_time():
         masks = MaskViews(group)
         assert isinstance(masks.distance_maps, torch.Tensor) == (group is views)
         uv, z, d = masks.distance(pts)
-        unocc, d_seen = masks.seen(pts)
-        pen = masks.penalty(pts)
+        unocc, front, d_seen = masks.seen(pts)
+        pen, pen_uv, field = masks.penalty(pts)
         assert torch.equal(d, d_seen)
         for i, view in enumerate(group):
             ref_uv, ref_z = project(pts, view.camera)
             ref_d = sample_maps(view.outside[None], ref_uv)[:, 0] * 512.0 / max(view.size)
             torch.testing.assert_close(d[i], ref_d, rtol=1e-5, atol=1e-4)
-            assert torch.equal(unocc[i], visibility(ref_uv, ref_z, view.head_depth)[0])
+            ref_unocc, ref_front = visibility(ref_uv, ref_z, view.head_depth)
+            assert torch.equal(unocc[i], ref_unocc) and torch.equal(front[i], ref_front)
+            torch.testing.assert_close(pen_uv[i], ref_uv, rtol=0, atol=1e-4)
+            torch.testing.assert_close(field[i], sample_maps(view.field, ref_uv), rtol=0, atol=1e-4)
             inside = ref_d == 0  # all four pixels around the point in the mask
             assert bool((pen[i] >= 0).all()) and bool((pen[i][inside] == 0).all())
         far = d > OUTSIDE_PX + 8.0 * 2  # beyond the quadratic zone by two pixels of this view
