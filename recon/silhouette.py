@@ -83,13 +83,17 @@ class MaskViews:
         uv, z = project_views(pts, self.cameras)
         return uv, z, self._sample(self.distance_maps, uv)
 
-    def penalty(self, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def penalty(
+        self, pts: torch.Tensor, field: bool = True
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """For ``pts (P, 3)`` (fitting frame): ``(V, P)`` the Huber penalty
         (:func:`recon.losses.huber` at ``OUTSIDE_PX``) of each view's mask
-        distance, read bilinearly from a map of the penalty, and ``(V, P, 3)``
-        each view's orientation field there; differentiable in ``pts``."""
+        distance, read bilinearly from a map of the penalty, ``uv (V, P, 2)``
+        and (with ``field``) ``(V, P, 3)`` each view's orientation field
+        there; differentiable in ``pts``."""
         uv = project_views(pts, self.cameras)[0]
-        return self._sample(self.penalty_maps, uv), uv, self._sample(self.field_maps, uv, 3)
+        at = self._sample(self.field_maps, uv, 3) if field else None
+        return self._sample(self.penalty_maps, uv), uv, at
 
     @staticmethod
     def _sample(maps, uv: torch.Tensor, channels: int = 1) -> torch.Tensor:
@@ -177,9 +181,10 @@ def _mask_cost(pts: torch.Tensor, masks: MaskViews, seen: torch.Tensor, front: t
     ``w sin²``)."""
     n, m, _ = pts.shape
     v = len(masks)
-    penalty, uv, field = masks.penalty(pts.reshape(-1, 3))
+    use_field = orientation > 0 and m >= 2
+    penalty, uv, field = masks.penalty(pts.reshape(-1, 3), field=use_field)
     cost = (penalty.reshape(v, n, m) * seen).sum(0).mean(1) / v
-    if orientation <= 0 or m < 2:
+    if not use_field:
         return cost
     uv, field = uv.reshape(v, n, m, 2), field.reshape(v, n, m, 3)
     d = uv[:, :, 1:] - uv[:, :, :-1]

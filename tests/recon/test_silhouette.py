@@ -158,6 +158,7 @@ def test_mask_views_measure_every_view_at_once_as_one_at_a_time():
         uv, z, d = masks.distance(pts)
         unocc, front, d_seen = masks.seen(pts)
         pen, pen_uv, field = masks.penalty(pts)
+        assert masks.penalty(pts, field=False)[2] is None
         assert torch.equal(d, d_seen)
         for i, view in enumerate(group):
             ref_uv, ref_z = project(pts, view.camera)
