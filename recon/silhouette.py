@@ -210,8 +210,9 @@ def fit_to_masks(
     masks, plus the mean orientation error (``w sin²``) of its segments in
     each view's front layer against the view's orientation field, weighted
     against the distance as the fit weighs them (``orientation_weight /
-    outside_weight`` of ``objective.cfg``, 5 by default: 30 degrees off
-    costs as much as 1.25 px outside), plus the head penetration term
+    outside_weight`` of ``objective.cfg``, 5 by default: a segment 30
+    degrees off at full confidence costs as much as a point 2.25 px
+    outside, a Huber penalty of 1.25), plus the head penetration term
     (:func:`recon.losses.penetration_loss` at ``penetration_weight``; none
     without ``objective.sdf``), by ``steps`` Adam steps of ``lr`` cm with a
     cosine decay to 0. Which points a view sees, and which are in its front
