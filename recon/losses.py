@@ -23,6 +23,7 @@ import torch
 
 __all__ = [
     "orientation_loss",
+    "orientation_error",
     "local_orientation",
     "local_orientation_loss",
     "outside_loss",
@@ -61,12 +62,19 @@ def orientation_loss(
             f"directions must be (N, 2) and field (N, 3), got {tuple(directions.shape)}, "
             f"{tuple(field.shape)}"
         )
-    dx, dy = directions[:, 0], directions[:, 1]
+    return orientation_error(directions, field, eps).sum(), field[:, 0].sum()
+
+
+def orientation_error(
+    directions: torch.Tensor, field: torch.Tensor, eps: float = 0.01
+) -> torch.Tensor:
+    """``(...)`` each segment's ``w · sin²(φ − θ)`` for ``directions (..., 2)``
+    and the field ``(..., 3)`` at them: :func:`orientation_loss` before its
+    sum."""
+    dx, dy = directions[..., 0], directions[..., 1]
     n2 = dx * dx + dy * dy + eps
     cos2, sin2 = (dx * dx - dy * dy) / n2, 2 * dx * dy / n2
-    w = field[:, 0]
-    loss = 0.5 * (w - cos2 * field[:, 1] - sin2 * field[:, 2])
-    return loss.sum(), w.sum()
+    return 0.5 * (field[..., 0] - cos2 * field[..., 1] - sin2 * field[..., 2])
 
 
 def local_orientation(

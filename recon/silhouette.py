@@ -34,7 +34,7 @@ import numpy as np
 import torch
 
 from recon.dense_fit import knot_weights
-from recon.losses import huber, penetration_loss
+from recon.losses import huber, orientation_error, penetration_loss
 from recon.project import ViewMaps, project_views, sample_maps, sample_views, visibility
 
 __all__ = [
@@ -177,7 +177,7 @@ def _mask_cost(pts: torch.Tensor, masks: MaskViews, seen: torch.Tensor, front: t
     view counting the points ``seen (V, n, m)`` says it sees), plus
     ``orientation`` times the mean orientation error of its segments (between
     consecutive points, both in a view's front layer ``front (V, n, m)``)
-    against the view's field at their ends (:func:`recon.losses.orientation_loss`'s
+    against the view's field at their ends (:func:`recon.losses.orientation_error`,
     ``w sin²``)."""
     n, m, _ = pts.shape
     v = len(masks)
@@ -187,13 +187,11 @@ def _mask_cost(pts: torch.Tensor, masks: MaskViews, seen: torch.Tensor, front: t
     if not use_field:
         return cost
     uv, field = uv.reshape(v, n, m, 2), field.reshape(v, n, m, 3)
-    d = uv[:, :, 1:] - uv[:, :, :-1]
-    f = 0.5 * (field[:, :, 1:] + field[:, :, :-1])
-    dx, dy = d[..., 0], d[..., 1]
-    n2 = dx * dx + dy * dy + 0.01  # a segment seen end-on has no angle
-    sin2 = 0.5 * (f[..., 0] - (dx * dx - dy * dy) / n2 * f[..., 1] - 2 * dx * dy / n2 * f[..., 2])
+    error = orientation_error(
+        uv[:, :, 1:] - uv[:, :, :-1], 0.5 * (field[:, :, 1:] + field[:, :, :-1])
+    )
     both = front[:, :, 1:] & front[:, :, :-1]
-    return cost + orientation * (sin2 * both).sum(0).mean(1) / v
+    return cost + orientation * (error * both).sum(0).mean(1) / v
 
 
 def fit_to_masks(

@@ -12,6 +12,7 @@ from recon.losses import (
     huber,
     local_orientation,
     local_orientation_loss,
+    orientation_error,
     orientation_loss,
     outside_loss,
     penetration_loss,
@@ -37,6 +38,19 @@ def test_orientation_loss_is_sin_squared_without_wraparound(phi, theta, expected
     s, w = orientation_loss(d, _field(theta), eps=1e-9)
     assert float(w) == 1.0
     assert float(s) == pytest.approx(expected, abs=1e-9)
+
+
+def test_orientation_error_is_the_loss_per_segment_for_any_leading_shape():
+    g = torch.Generator().manual_seed(3)
+    d = torch.randn(2, 5, 2, generator=g, dtype=torch.float64)
+    theta = torch.rand(2, 5, generator=g, dtype=torch.float64) * math.pi
+    w = torch.rand(2, 5, generator=g, dtype=torch.float64)
+    field = torch.stack([w, w * torch.cos(2 * theta), w * torch.sin(2 * theta)], -1)
+    err = orientation_error(d, field)
+    assert err.shape == (2, 5)
+    s, _ = orientation_loss(d.reshape(-1, 2), field.reshape(-1, 3))
+    assert float(err.sum()) == pytest.approx(float(s), abs=1e-12)
+    assert float(orientation_loss(d[0, :1], field[0, :1])[0]) == pytest.approx(float(err[0, 0]))
 
 
 def test_orientation_loss_weights_by_confidence_and_fades_end_on_segments():
