@@ -13,14 +13,14 @@ The fitting (:mod:`recon.fit`) asks two questions of every view, every step:
   per-view maps (orientation field, distance to the hair mask) bilinearly at
   the projected positions, differentiably in the positions.
 
-Projection itself is :func:`recon.distortion.project`; :func:`project_views`
-and :func:`sample_views` do the same for every view at once (one matrix
-product and one ``grid_sample``, where a loop over 16 views spends most of
-its time in small tensor operations): the COLMAP camera
+Projection itself is :func:`recon.distortion.project`: the COLMAP camera
 models in torch (kornia's camera models cover the pinhole and OpenCV's
 radial-tangential model only, and captures come from COLMAP). Captures are
 undistorted on load (:func:`recon.capture.load_capture`), so in practice the
 cameras are pinhole; distorted cameras project the same way.
+:func:`project_views` and :func:`sample_views` do the same for every view at
+once (one matrix product and one ``grid_sample`` for pinhole views of one
+size), for stage 5c's per-strand fit.
 
 Conventions: pixel centres at integer coordinates (SPEC §2), ``uv = (u, v)``
 = (column, row); depths in the cameras' world units (metres in the head frame).
