@@ -45,7 +45,6 @@ take chunks of them.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from itertools import chain
@@ -55,6 +54,7 @@ from scipy.spatial import cKDTree
 
 from prior import GroomfitError
 from prior.strands import Curves, Strands
+from recon.executor import available_cores
 
 __all__ = [
     "THRESHOLDS",
@@ -362,7 +362,7 @@ def _ball(q, tq, open_, tree, tref, radius, cmin) -> np.ndarray:
 
 def _workers(workers: int) -> int:
     if workers == -1:
-        return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+        return available_cores()
     if int(workers) != workers or workers < 1:
         raise GroomfitError(f"workers must be -1 or a positive integer, not {workers!r}")
     return int(workers)
