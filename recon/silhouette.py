@@ -21,7 +21,10 @@ what the masks still reject:
 
 In both, a view whose mask the others reject (trust below 1/2,
 :func:`voting_views`) has no say. :class:`MaskViews` measures points against
-every view's mask at once (:func:`recon.project.project_views`).
+every view's mask at once (:func:`recon.project.project_views`) and reads any
+view's orientation field at any point (:meth:`MaskViews.field_at`), so the
+fit's cost (:func:`mask_cost`) reads the fields only at the segments in a
+view's front layer (:func:`front_segments`).
 :func:`outside_fraction` measures the same distance for the guides stage 3
 prunes (:func:`recon.stages.prune_outside`).
 """
@@ -38,8 +41,8 @@ from recon.losses import huber, orientation_error, penetration_loss
 from recon.project import ViewMaps, project_views, sample_maps, sample_views, visibility
 
 __all__ = [
-    "MaskViews", "carve_strands", "carved_fraction", "fit_to_masks", "outside_fraction",
-    "voting_views",
+    "MaskViews", "carve_strands", "carved_fraction", "fit_to_masks", "front_segments",
+    "mask_cost", "outside_fraction", "voting_views",
 ]  # fmt: skip
 
 # a view below this trust (recon.losses.robust_weights of its mask's disagreement:
@@ -69,9 +72,17 @@ class MaskViews:
         same = len({v.size for v in self.views}) == 1
         self.distance_maps = torch.stack(distance) if same else distance
         self.penalty_maps = torch.stack(penalty) if same else penalty
-        # (V, 3, H, W) orientation fields, [w, w cos 2θ, w sin 2θ] (recon.project.orientation_field)
-        field = [v.field for v in self.views]
-        self.field_maps = torch.stack(field) if same else field
+        # the orientation fields [w, w cos 2θ, w sin 2θ] (recon.project.orientation_field)
+        # one above the other in one (1, 3, sum H, max W) atlas, so that one grid_sample
+        # reads any view at any point: the fit reads them only at its front-layer segments
+        heights = [v.size[0] for v in self.views]
+        self._field_rows = torch.tensor(np.cumsum([0, *heights[:-1]]), dtype=torch.float32)
+        self._field_limits = torch.tensor([[v.size[1] - 1, v.size[0] - 1] for v in self.views],
+                                          dtype=torch.float32)  # fmt: skip
+        width = max(v.size[1] for v in self.views)
+        self.field_atlas = torch.cat(
+            [torch.nn.functional.pad(v.field, (0, width - v.size[1])) for v in self.views], dim=1
+        )[None]
 
     def __len__(self) -> int:
         return len(self.views)
@@ -92,16 +103,37 @@ class MaskViews:
         and (with ``field``) ``(V, P, 3)`` each view's orientation field
         there; differentiable in ``pts``."""
         uv = project_views(pts, self.cameras)[0]
-        at = self._sample(self.field_maps, uv, 3) if field else None
+        at = None
+        if field:
+            v, p = uv.shape[:2]
+            view = torch.arange(v).repeat_interleave(p)
+            at = self.field_at(view, uv.reshape(-1, 2)).reshape(v, p, 3)
         return self._sample(self.penalty_maps, uv), uv, at
 
+    def field_at(self, view: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
+        """``(K, 3)`` the orientation field of view ``view[k]`` (``(K,)``
+        long) at pixel ``uv[k]`` (``(K, 2)``), bilinear, clamped at the
+        image's border (``sample_maps``' values); differentiable in ``uv``."""
+        if view.ndim != 1 or uv.shape != (len(view), 2):
+            raise ValueError(f"view must be (K,) and uv (K, 2), got {tuple(view.shape)}, "
+                             f"{tuple(uv.shape)}")  # fmt: skip
+        limits = self._field_limits.to(uv)[view]
+        u = torch.minimum(uv[:, 0].clamp_min(0.0), limits[:, 0])
+        row = torch.minimum(uv[:, 1].clamp_min(0.0), limits[:, 1]) + self._field_rows.to(uv)[view]
+        _, _, h, w = self.field_atlas.shape
+        grid = torch.stack([u * (2.0 / max(w - 1, 1)), row * (2.0 / max(h - 1, 1))], 1) - 1.0
+        out = torch.nn.functional.grid_sample(
+            self.field_atlas.to(uv.dtype), grid[None, None], mode="bilinear",
+            padding_mode="border", align_corners=True,
+        )  # fmt: skip
+        return out[0, :, 0].T
+
     @staticmethod
-    def _sample(maps, uv: torch.Tensor, channels: int = 1) -> torch.Tensor:
+    def _sample(maps, uv: torch.Tensor) -> torch.Tensor:
+        """``(V, P)`` one-channel ``maps`` (stacked, or a list of views of other sizes) at ``uv``."""
         if isinstance(maps, torch.Tensor):
-            out = sample_views(maps, uv)
-        else:
-            out = torch.stack([sample_maps(m, uv[i]) for i, m in enumerate(maps)])
-        return out[..., 0] if channels == 1 else out
+            return sample_views(maps, uv)[..., 0]
+        return torch.stack([sample_maps(m, uv[i])[:, 0] for i, m in enumerate(maps)])
 
     @torch.no_grad()
     def seen(self, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -170,28 +202,38 @@ def outside_fraction(guides: torch.Tensor, objective) -> torch.Tensor:
     return torch.where(seen > 0, out / seen.clamp_min(1), torch.zeros_like(out))
 
 
-def _mask_cost(pts: torch.Tensor, masks: MaskViews, seen: torch.Tensor, front: torch.Tensor,
-               orientation: float) -> torch.Tensor:  # fmt: skip
+def mask_cost(pts: torch.Tensor, masks: MaskViews, seen: torch.Tensor,
+               segments: torch.Tensor | None, orientation: float) -> torch.Tensor:  # fmt: skip
     """``(n,)`` per strand of ``pts (n, m, 3)`` (fitting frame): the mean over
     its points and the views of the Huber distance outside the masks (each
     view counting the points ``seen (V, n, m)`` says it sees), plus
-    ``orientation`` times the mean orientation error of its segments (between
-    consecutive points, both in a view's front layer ``front (V, n, m)``)
-    against the view's field at their ends (:func:`recon.losses.orientation_error`,
-    ``w sin²``)."""
+    ``orientation`` times the mean over its ``m - 1`` segments and the views
+    of the orientation error (:func:`recon.losses.orientation_error`,
+    ``w sin²``) of the segments ``segments (3, K)`` lists as ``(view,
+    strand, first point)``: those in the view's front layer, whose error is
+    taken against the view's field averaged at their two ends. Listing
+    them (14 % of all on sparse hair) instead of masking every segment in
+    every view halves the fit's time."""
     n, m, _ = pts.shape
     v = len(masks)
-    use_field = orientation > 0 and m >= 2
-    penalty, uv, field = masks.penalty(pts.reshape(-1, 3), field=use_field)
+    penalty, uv, _ = masks.penalty(pts.reshape(-1, 3), field=False)
     cost = (penalty.reshape(v, n, m) * seen).sum(0).mean(1) / v
-    if not use_field:
+    if orientation <= 0 or segments is None or not segments.shape[1]:
         return cost
-    uv, field = uv.reshape(v, n, m, 2), field.reshape(v, n, m, 3)
-    error = orientation_error(
-        uv[:, :, 1:] - uv[:, :, :-1], 0.5 * (field[:, :, 1:] + field[:, :, :-1])
-    )
-    both = front[:, :, 1:] & front[:, :, :-1]
-    return cost + orientation * (error * both).sum(0).mean(1) / v
+    view, strand, first = segments
+    uv = uv.reshape(v, n, m, 2)
+    a, b = uv[view, strand, first], uv[view, strand, first + 1]
+    field = masks.field_at(torch.cat([view, view]), torch.cat([a, b]))
+    k = len(view)
+    error = orientation_error(b - a, 0.5 * (field[:k] + field[k:]))
+    per_strand = torch.zeros(n, dtype=pts.dtype).index_add(0, strand, error)
+    return cost + orientation * per_strand / ((m - 1) * v)
+
+
+def front_segments(front: torch.Tensor) -> torch.Tensor:
+    """``(3, K)`` ``(view, strand, first point)`` of the segments whose two
+    ends ``front (V, n, m)`` puts in a view's front layer."""
+    return torch.nonzero(front[:, :, 1:] & front[:, :, :-1]).T
 
 
 def fit_to_masks(
@@ -253,14 +295,15 @@ def fit_to_masks(
         seen = seen.float().reshape(len(masks), len(rows), -1)
         front = front.reshape(seen.shape)
         split = [(start[:, g::groups], sampled[g::groups], seen[:, :, g::groups],
-                  front[:, :, g::groups]) for g in range(groups)]  # fmt: skip
+                  front_segments(front[:, :, g::groups]) if orientation > 0 else None)
+                 for g in range(groups)]  # fmt: skip
         offset = torch.zeros(len(rows), knots, 3, requires_grad=True)
         opt = torch.optim.Adam([offset], lr=lr * 0.01)
         decay = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
         for step in range(steps):
-            at, weights_at, seen_at, front_at = split[step % groups]
+            at, weights_at, seen_at, segments = split[step % groups]
             pts = at + torch.einsum("mk,nkc->nmc", weights_at, offset)
-            loss = _mask_cost(pts * objective.scale, masks, seen_at, front_at, orientation).sum()
+            loss = mask_cost(pts * objective.scale, masks, seen_at, segments, orientation).sum()
             if sdf is not None:  # the mean over all points times n: per strand, its own mean
                 pen = penetration_loss(sdf(pts[:, 1:].reshape(-1, 3))) * len(rows)
                 loss = loss + objective.cfg.penetration_weight * pen

@@ -2,12 +2,15 @@
 fitted into them on their own, then the ones still outside are carved; a mask
 the others reject has no say in either."""
 
+from dataclasses import replace
+
 import cv2
 import numpy as np
 import pytest
 import torch
 
 from recon.config import ObjectiveConfig
+from recon.losses import orientation_error
 from recon.objective import Objective
 from recon.project import ViewMaps, orientation_field, project, sample_maps, visibility
 from recon.silhouette import (
@@ -16,6 +19,8 @@ from recon.silhouette import (
     carve_strands,
     carved_fraction,
     fit_to_masks,
+    front_segments,
+    mask_cost,
     voting_views,
 )
 from tests.recon.views_scene import camera, plane_view
@@ -176,3 +181,50 @@ def test_mask_views_measure_every_view_at_once_as_one_at_a_time():
         assert bool(far.any())
     with pytest.raises(ValueError):
         MaskViews([])
+
+
+def _random_fields(views: list[ViewMaps], seed: int = 0) -> list[ViewMaps]:
+    """``views`` with uniform random orientation fields (every pixel differs)."""
+    gen = torch.Generator().manual_seed(seed)
+    return [replace(v, field=torch.rand(3, *v.size, generator=gen)) for v in views]
+
+
+def test_field_at_reads_any_view_at_any_point_as_sample_maps():
+    views, strands = _sparse_scene()
+    group = _random_fields([*views, _line_view((0.2, -0.1, 0.45), strands[1], size=96)])
+    masks = MaskViews(group)
+    gen = torch.Generator().manual_seed(1)
+    view = torch.randint(0, len(group), (60,), generator=gen)
+    uv = torch.rand(60, 2, generator=gen) * 150.0 - 10.0  # some beyond the border
+    out = masks.field_at(view, uv)
+    for k in range(len(view)):
+        ref = sample_maps(group[int(view[k])].field, uv[k : k + 1])[0]
+        torch.testing.assert_close(out[k], ref, rtol=0, atol=2e-3)
+    inner = torch.rand(8, 2, dtype=torch.float64, generator=gen) * 80.0 + 5.0
+    torch.autograd.gradcheck(lambda x: masks.field_at(view[:8], x), (inner.requires_grad_(),))
+    with pytest.raises(ValueError):
+        masks.field_at(view, uv[:5])
+
+
+def test_the_fit_scores_its_listedfront_segments_as_every_segment_masked():
+    views, strands = _sparse_scene()
+    group = _random_fields([*views, _line_view((0.2, -0.1, 0.45), strands[1], size=96)])
+    masks = MaskViews(group)
+    gen = torch.Generator().manual_seed(2)
+    pts = (strands + 0.003 * torch.randn(strands.shape, generator=gen))[:, ::5]  # (2, 20, 3)
+    v, (n, m) = len(group), pts.shape[:2]
+    seen, front, _ = masks.seen(pts.reshape(-1, 3))
+    seen, front = seen.float().reshape(v, n, m), front.reshape(v, n, m)
+    both = front[:, :, 1:] & front[:, :, :-1]
+    assert bool(both.any()) and not bool(both.all())
+    pen, uv, field = masks.penalty(pts.reshape(-1, 3))  # every segment in every view, masked
+    uv, field = uv.reshape(v, n, m, 2), field.reshape(v, n, m, 3)
+    error = orientation_error(
+        uv[:, :, 1:] - uv[:, :, :-1], 0.5 * (field[:, :, 1:] + field[:, :, :-1])
+    )
+    ref = (pen.reshape(v, n, m) * seen).sum(0).mean(1) / v + 5.0 * (error * both).sum(0).mean(1) / v
+    cost = mask_cost(pts, masks, seen, front_segments(front), 5.0)
+    torch.testing.assert_close(cost, ref, rtol=1e-4, atol=1e-4)
+    no_field = mask_cost(pts, masks, seen, None, 5.0)
+    torch.testing.assert_close(no_field, (pen.reshape(v, n, m) * seen).sum(0).mean(1) / v)
+    assert bool((cost > no_field).all())
