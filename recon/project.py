@@ -253,10 +253,39 @@ def project_views(
         rows.append([K[0, 0] * Rt[0] + K[0, 1] * Rt[1] + K[0, 2] * Rt[2],
                      K[1, 1] * Rt[1] + K[1, 2] * Rt[2], Rt[2]])  # fmt: skip
     M = torch.as_tensor(np.asarray(rows), dtype=points.dtype, device=points.device)  # (V, 3, 4)
-    cam = torch.matmul(points, M[:, :, :3].transpose(1, 2)) + M[:, None, :, 3]  # (V, N, 3)
-    z = cam[..., 2]
-    zs = torch.where(z.abs() < 1e-9, torch.full_like(z, 1e-9), z)
-    return cam[..., :2] / zs[..., None], z
+    return _PinholeViews.apply(points, M)
+
+
+class _PinholeViews(torch.autograd.Function):
+    """``points (N, 3)`` through ``M (V, 3, 4)`` (rows giving ``u z``, ``v z``
+    and ``z``) -> ``uv (V, N, 2)``, ``z (V, N)``, as :func:`project` computes
+    them (``z`` within 1e-9 of 0 is taken as 1e-9). Its backward is the
+    analytic chain rule, one pass over ``(V, N)`` and one product with
+    ``M``: autograd through the division and the slices took 80 % of stage
+    5c's backward."""
+
+    @staticmethod
+    def forward(ctx, points: torch.Tensor, M: torch.Tensor):
+        cam = torch.matmul(points, M[:, :, :3].transpose(1, 2)) + M[:, None, :, 3]  # (V, N, 3)
+        z = cam[..., 2]
+        kept = z.abs() >= 1e-9
+        inverse = torch.where(kept, z, torch.full_like(z, 1e-9)).reciprocal()
+        uv = cam[..., :2] * inverse[..., None]
+        ctx.save_for_backward(M, uv, inverse, kept)
+        ctx.set_materialize_grads(False)
+        return uv, z
+
+    @staticmethod
+    def backward(ctx, grad_uv: torch.Tensor | None, grad_z: torch.Tensor | None):
+        M, uv, inverse, kept = ctx.saved_tensors
+        R = M[:, :, :3]  # d(u z, v z, z)/d(x, y, z), per view
+        grad = torch.zeros(uv.shape[1], 3, dtype=uv.dtype, device=uv.device)
+        grad_depth = torch.zeros_like(inverse) if grad_z is None else grad_z
+        if grad_uv is not None:  # u = (u z) / z: d/d(u z) = 1/z, d/dz = -u/z
+            grad_uvz = grad_uv * inverse[..., None]
+            grad = torch.einsum("vnr,vrc->nc", grad_uvz, R[:, :2])
+            grad_depth = grad_depth - torch.where(kept, (grad_uvz * uv).sum(-1), 0.0)
+        return grad + torch.einsum("vn,vc->nc", grad_depth, R[:, 2]), None
 
 
 def sample_views(maps: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:

@@ -46,7 +46,20 @@ def test_project_views_matches_project_per_view(model, dist):
         torch.testing.assert_close(uv[i], ref_uv, rtol=0, atol=1e-9)
         torch.testing.assert_close(z[i], ref_z, rtol=0, atol=1e-12)
     small = pts[:4].clone().requires_grad_(True)
-    assert torch.autograd.gradcheck(lambda p: project_views(p, cams)[0], (small,))
+    assert torch.autograd.gradcheck(lambda p: project_views(p, cams), (small,))
+    # the gradient of any use of both outputs is project's, view by view
+    weights = torch.rand(3, 50, 3, generator=g, dtype=torch.float64)
+    grads = []
+    for stacked in (True, False):
+        p = pts.clone().requires_grad_(True)
+        if stacked:
+            uv, z = project_views(p, cams)
+        else:
+            pairs = [project(p, c) for c in cams]
+            uv, z = torch.stack([a for a, _ in pairs]), torch.stack([b for _, b in pairs])
+        ((uv * weights[..., :2]).sum() + (z * weights[..., 2]).sum()).backward()
+        grads.append(p.grad)
+    torch.testing.assert_close(grads[0], grads[1], rtol=1e-9, atol=1e-9)
     with pytest.raises(ValueError):
         project_views(pts[None], cams)
     with pytest.raises(ValueError):
