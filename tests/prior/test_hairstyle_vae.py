@@ -98,14 +98,14 @@ def test_sample_penetration_is_zero_outside_and_its_gradient_pulls_strands_out()
     assert float(out) == 0.0
     inward = maps(-normals).requires_grad_(True)
     deep = sample_penetration_mm(_StraightStrands(), inward, hair, roots, texels, head.sdf)
-    assert float(deep) > 10.0  # mm: 10 cm strands straight into the head
+    assert float(deep.detach()) > 10.0  # mm: 10 cm strands straight into the head
     bald = torch.full((2, 1, 24, 32), 30.0)  # bald texels grow nothing
     assert float(sample_penetration_mm(_StraightStrands(), inward, bald, roots, texels,
                                        head.sdf)) < 1e-6  # fmt: skip
     deep.backward()
     stepped = (inward - 0.5 * inward.grad / inward.grad.abs().max()).detach()
     assert float(sample_penetration_mm(_StraightStrands(), stepped, hair, roots, texels,
-                                       head.sdf)) < float(deep)  # fmt: skip
+                                       head.sdf)) < float(deep.detach())  # fmt: skip
 
 
 def test_forward_decodes_random_samples_of_the_batch_posterior_alongside():

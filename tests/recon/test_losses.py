@@ -219,7 +219,7 @@ def test_trust_lets_a_view_keep_its_pull():
     # the far-off view's mask agrees with the others: the groom is what is wrong there
     mean, w = robust_view_mean(losses, trust=torch.ones(6, dtype=torch.float64))
     assert torch.allclose(w, torch.ones(6, dtype=torch.float64))
-    assert float(mean) == pytest.approx(float(losses.mean()))
+    assert float(mean.detach()) == pytest.approx(float(losses.detach().mean()))
     # the others contradict its mask: its loss discounts it as before
     trust = torch.tensor([1.0, 1.0, 1.0, 1.0, 1.0, 0.0], dtype=torch.float64)
     _, w = robust_view_mean(losses, trust=trust)
