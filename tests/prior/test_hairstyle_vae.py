@@ -100,7 +100,7 @@ def test_sample_penetration_is_zero_outside_and_its_gradient_pulls_strands_out()
     deep = sample_penetration_mm(_StraightStrands(), inward, hair, roots, texels, head.sdf)
     assert float(deep.detach()) > 10.0  # mm: 10 cm strands straight into the head
     bald = torch.full((2, 1, 24, 32), 30.0)  # bald texels grow nothing
-    assert float(sample_penetration_mm(_StraightStrands(), inward, bald, roots, texels,
+    assert float(sample_penetration_mm(_StraightStrands(), inward.detach(), bald, roots, texels,
                                        head.sdf)) < 1e-6  # fmt: skip
     deep.backward()
     stepped = (inward - 0.5 * inward.grad / inward.grad.abs().max()).detach()

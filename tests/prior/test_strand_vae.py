@@ -65,8 +65,8 @@ def test_a_few_steps_reduce_the_loss():
         opt.zero_grad()
         loss.backward()
         opt.step()
-        first = first if first is not None else float(loss)
-    assert float(loss) < 0.7 * first
+        first = first if first is not None else float(loss.detach())
+    assert float(loss.detach()) < 0.7 * first
 
 
 SPATIAL = StrandVAEConfig(hidden=32, latent=8, representation="spatial")
