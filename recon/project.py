@@ -261,8 +261,8 @@ class _PinholeViews(torch.autograd.Function):
     and ``z``) -> ``uv (V, N, 2)``, ``z (V, N)``, as :func:`project` computes
     them (``z`` within 1e-9 of 0 is taken as 1e-9). Its backward is the
     analytic chain rule, one pass over ``(V, N)`` and one product with
-    ``M``: autograd through the division and the slices took 80 % of stage
-    5c's backward."""
+    ``M``: autograd through the division and the slices took 60 % of a
+    stage 5c fit step's backward."""
 
     @staticmethod
     def forward(ctx, points: torch.Tensor, M: torch.Tensor):

@@ -212,8 +212,8 @@ def mask_cost(pts: torch.Tensor, masks: MaskViews, seen: torch.Tensor,
     ``w sin²``) of the segments ``segments (3, K)`` lists as ``(view,
     strand, first point)``: those in the view's front layer, whose error is
     taken against the view's field averaged at their two ends. Listing
-    them (14 % of all on sparse hair) instead of masking every segment in
-    every view halves the fit's time."""
+    them (14 % of all segments and views on sintel) instead of masking
+    every segment in every view cuts a fit step's time by 40 % there."""
     n, m, _ = pts.shape
     v = len(masks)
     penalty, uv, _ = masks.penalty(pts.reshape(-1, 3), field=False)

@@ -12,12 +12,14 @@ from pathlib import Path
 # threads make torch ~10x slower while other processes share the cores.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 # Under pytest-xdist (`-n N`) each worker gets its share of the cores, so N workers
-# running torch side by side do not oversubscribe them (3x slower on 2 cores).
+# running torch side by side do not oversubscribe them (3x slower on 2 cores). Set
+# here, before numpy and torch load (recon.executor loads neither; tests/test_workers.py).
+from recon.executor import THREAD_VARIABLES, available_cores  # noqa: E402
+
 if "PYTEST_XDIST_WORKER_COUNT" in os.environ:
-    _cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    _share = (_cores or 1) // int(os.environ["PYTEST_XDIST_WORKER_COUNT"])
-    for _variable in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
-        os.environ.setdefault(_variable, str(max(1, _share)))
+    _share = max(1, available_cores() // int(os.environ["PYTEST_XDIST_WORKER_COUNT"]))
+    for _variable in THREAD_VARIABLES:
+        os.environ.setdefault(_variable, str(_share))
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
