@@ -279,12 +279,12 @@ class _PinholeViews(torch.autograd.Function):
     def backward(ctx, grad_uv: torch.Tensor | None, grad_z: torch.Tensor | None):
         M, uv, inverse, kept = ctx.saved_tensors
         R = M[:, :, :3]  # d(u z, v z, z)/d(x, y, z), per view
-        grad = torch.zeros(uv.shape[1], 3, dtype=uv.dtype, device=uv.device)
         grad_depth = torch.zeros_like(inverse) if grad_z is None else grad_z
-        if grad_uv is not None:  # u = (u z) / z: d/d(u z) = 1/z, d/dz = -u/z
-            grad_uvz = grad_uv * inverse[..., None]
-            grad = torch.einsum("vnr,vrc->nc", grad_uvz, R[:, :2])
-            grad_depth = grad_depth - torch.where(kept, (grad_uvz * uv).sum(-1), 0.0)
+        if grad_uv is None:
+            return torch.einsum("vn,vc->nc", grad_depth, R[:, 2]), None
+        grad_uvz = grad_uv * inverse[..., None]  # u = (u z) / z: d/d(u z) = 1/z, d/dz = -u/z
+        grad_depth = grad_depth - torch.where(kept, (grad_uvz * uv).sum(-1), 0.0)
+        grad = torch.einsum("vnr,vrc->nc", grad_uvz, R[:, :2])
         return grad + torch.einsum("vn,vc->nc", grad_depth, R[:, 2]), None
 
 

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 
-def test_each_worker_runs_torch_on_its_share_of_the_cores():
+def test_each_worker_runs_torch_on_the_threads_conftest_gave_it():
     workers = os.environ.get("PYTEST_XDIST_WORKER_COUNT")
     if workers is None:
         pytest.skip("not under pytest-xdist (-n 0)")
