@@ -28,7 +28,15 @@ import torch.nn.functional as F
 
 from recon.camera import Camera
 
-__all__ = ["PhotoView", "neighbours", "patch_offsets", "ncc", "photo_scores", "ray_patches"]
+__all__ = [
+    "PhotoView",
+    "ncc",
+    "neighbours",
+    "patch_offsets",
+    "photo_scores",
+    "photo_scores_reference",
+    "ray_patches",
+]
 
 
 @dataclass
@@ -101,6 +109,14 @@ def ncc(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return (a * b).sum(-1) / den
 
 
+def _grid_matrix(gray: torch.Tensor) -> np.ndarray:
+    """``(3, 3)`` taking homogeneous pixels of an image ``gray (1, 1, H, W)`` to
+    homogeneous ``grid_sample`` coordinates (``align_corners=True``), as
+    :func:`_sample` normalises them."""
+    h, w = gray.shape[-2:]
+    return np.array([[2 / max(w - 1, 1), 0, -1], [0, 2 / max(h - 1, 1), -1], [0, 0, 1]])
+
+
 def photo_scores(src: PhotoView, uv: torch.Tensor, depths: torch.Tensor, others: list[PhotoView],
                  seen: torch.Tensor, radius: int) -> torch.Tensor:  # fmt: skip
     """The mean NCC of each depth hypothesis over the neighbours that see it.
@@ -115,7 +131,52 @@ def photo_scores(src: PhotoView, uv: torch.Tensor, depths: torch.Tensor, others:
 
     Returns:
         ``(P, K)`` scores in [-1, 1]; -1 where no neighbour sees the hypothesis.
+
+    The same scores as :func:`photo_scores_reference` (to float rounding) in
+    about half the time: the normalisation of ``grid_sample``'s coordinates is
+    folded into each neighbour's projection, the perspective division is one
+    reciprocal per hypothesis pixel, and the reference patches are centred once.
     """
+    if uv.ndim != 2 or uv.shape[-1] != 2 or depths.shape[0] != len(uv):
+        raise ValueError(f"uv must be (P, 2) and depths (P, K), got {tuple(uv.shape)}, "
+                         f"{tuple(depths.shape)}")  # fmt: skip
+    if seen.shape != (*depths.shape, len(others)):
+        raise ValueError(f"seen must be {(*depths.shape, len(others))}, got {tuple(seen.shape)}")
+    offsets = patch_offsets(radius)
+    rays = ray_patches(src.camera, uv, offsets)  # (P, S, 3)
+    ref = _sample(src.gray, uv[:, None] + offsets[None])  # (P, S)
+    ref = ref - ref.mean(-1, keepdim=True)
+    ref_norm = ref.norm(dim=-1)[:, None]  # (P, 1)
+    centre = np.asarray(src.camera.center, np.float64)
+    d = depths[:, :, None]  # (P, K, 1)
+    total = torch.zeros(depths.shape)
+    count = torch.zeros(depths.shape)
+    for j, view in enumerate(others):
+        # the point at depth d of a patch ray is a + d b in the neighbour's
+        # homogeneous grid coordinates
+        m = _grid_matrix(view.gray) @ view.camera.K
+        kr = torch.as_tensor(m @ view.camera.R, dtype=torch.float32)
+        a = torch.as_tensor(m @ (view.camera.R @ centre + view.camera.t), dtype=torch.float32)
+        bx, by, bz = (rays @ kr.T)[:, None].unbind(-1)  # (P, 1, S) each
+        inv = torch.addcmul(a[2:], d, bz).clamp_(min=1e-9).reciprocal_()  # (P, K, S)
+        grid = torch.empty(2, *inv.shape)  # x and y planes: contiguous writes
+        torch.addcmul(a[0:1], d, bx, out=grid[0]).mul_(inv)
+        torch.addcmul(a[1:2], d, by, out=grid[1]).mul_(inv)
+        out = F.grid_sample(view.gray, grid.permute(1, 2, 3, 0).reshape(1, -1, 1, 2),
+                            align_corners=True, padding_mode="border").reshape(inv.shape)  # fmt: skip
+        out = out - out.mean(-1, keepdim=True)
+        score = torch.einsum("ps,pks->pk", ref, out) / (ref_norm * out.norm(dim=-1)).clamp(min=1e-6)
+        vis = seen[..., j]
+        total += torch.where(vis, score, torch.zeros_like(score))
+        count += vis
+    return torch.where(count > 0, total / count.clamp(min=1), torch.full_like(total, -1.0))
+
+
+def photo_scores_reference(src: PhotoView, uv: torch.Tensor, depths: torch.Tensor,
+                           others: list[PhotoView], seen: torch.Tensor,
+                           radius: int) -> torch.Tensor:  # fmt: skip
+    """:func:`photo_scores` the plain way (the test reference): every hypothesis's
+    patch projected into each neighbour, divided, sampled and correlated by :func:`ncc`."""
     offsets = patch_offsets(radius)
     rays = ray_patches(src.camera, uv, offsets)  # (P, S, 3)
     ref = _sample(src.gray, uv[:, None] + offsets[None])  # (P, S)

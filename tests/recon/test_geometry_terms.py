@@ -4,12 +4,20 @@ and the 3D loss terms of the fit."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from recon.camera import orbit_cameras
 from recon.geometry import HairGeometry
 from recon.geometry.field import GeometryTerms
-from recon.geometry.photo import PhotoView, ncc, neighbours, patch_offsets, photo_scores
+from recon.geometry.photo import (
+    PhotoView,
+    ncc,
+    neighbours,
+    patch_offsets,
+    photo_scores,
+    photo_scores_reference,
+)
 from recon.geometry.volume import Volume
 
 
@@ -57,6 +65,36 @@ def test_photo_score_peaks_at_the_true_depth():
     # a hypothesis no neighbour sees scores -1
     none = photo_scores(views[0], uv, depths, [views[j] for j in near], seen & False, radius=1)
     assert bool((none == -1).all())
+
+
+def test_photo_scores_match_the_reference():
+    # the fast path against the plain one: neighbours of two image sizes,
+    # hypotheses some views do not see, patches partly off the image
+    ring = orbit_cameras(40, 96, target=(0.0, 0.0, 0.0), elevations_deg=(-15.0, 0.0, 15.0))
+    cams = [c for c in ring if c.center[2] > 0.6]
+    small = orbit_cameras(40, 64, target=(0.0, 0.0, 0.0), elevations_deg=(-15.0, 0.0, 15.0))
+    small = [c for c in small if c.center[2] > 0.6]
+    views = [PhotoView.build(c, _plane_image(c, 0.0)) for c in cams[:2]]
+    views += [PhotoView.build(c, _plane_image(c, 0.01)) for c in small[2:4]]
+    gen = torch.Generator().manual_seed(0)
+    uv = torch.rand(50, 2, generator=gen) * 100 - 2
+    depths = 0.3 + torch.rand(50, 9, generator=gen) * 0.4
+    seen = torch.rand(50, 9, 3, generator=gen) > 0.3
+    for radius in (1, 3):
+        fast = photo_scores(views[0], uv, depths, views[1:], seen, radius)
+        slow = photo_scores_reference(views[0], uv, depths, views[1:], seen, radius)
+        assert torch.allclose(fast, slow, atol=2e-4), float((fast - slow).abs().max())
+        assert bool(((fast == -1) == ~seen.any(-1)).all())
+
+
+def test_photo_scores_reject_bad_shapes():
+    ring = orbit_cameras(4, 32, target=(0.0, 0.0, 0.0))
+    views = [PhotoView.build(c, _plane_image(c, 0.0)) for c in ring[:2]]
+    uv, depths = torch.zeros(5, 2), torch.ones(5, 3)
+    with pytest.raises(ValueError, match="seen must be"):
+        photo_scores(views[0], uv, depths, views[1:], torch.ones(5, 3, 2, dtype=torch.bool), 1)
+    with pytest.raises(ValueError, match="uv must be"):
+        photo_scores(views[0], uv[:4], depths, views[1:], torch.ones(5, 3, 1, dtype=torch.bool), 1)
 
 
 def test_ncc_and_patch():
