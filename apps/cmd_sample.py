@@ -43,6 +43,10 @@ def add_parser(sub) -> None:
         "--format", default="usda", help="file extension of the written grooms (default usda)"
     )
     q.add_argument("--weights", type=Path)
+    q.add_argument("--refine", type=int, default=200, metavar="N",
+                   help="steps that move a groom file's encoded code towards its guides (default "
+                   "200, a few seconds; 0: the encoder's code alone, which lands far off for hair "
+                   "unlike the training grooms)")  # fmt: skip
     q.add_argument("--no-penetration", action="store_true",
                    help="write the decoded guides as they are, without bending them out of the head")  # fmt: skip
     q.set_defaults(run=run_interpolate)
@@ -60,8 +64,9 @@ def _write(prior, h, path: Path, units: str = "m", penetration: bool = True) -> 
     return len(groom)
 
 
-def _code(prior, spec: str):
-    """A hairstyle code from ``seed:N`` or a guide groom file on the template head."""
+def _code(prior, spec: str, refine: int = 0):
+    """A hairstyle code from ``seed:N``, a codes file or a guide groom file on the
+    template head (encoded, then ``refine`` steps of :meth:`GroomPrior.refine_code`)."""
     import numpy as np
     import torch
     from scipy.spatial import cKDTree
@@ -90,7 +95,7 @@ def _code(prior, spec: str):
         )
     strands = s[torch.from_numpy(idx)][None]
     present = torch.from_numpy(dist < 0.01)[None]
-    return prior.encode(strands, present)
+    return prior.encode(strands, present, refine=refine)
 
 
 def _groomgen_codes(path):
@@ -174,9 +179,11 @@ def run_interpolate(args) -> int:
 
     if args.steps < 2:
         raise GroomfitError("--steps must be at least 2")
+    if args.refine < 0:
+        raise GroomfitError(f"--refine must be >= 0, not {args.refine}")
     prior = GroomPrior.load(args.weights)
     with torch.no_grad():
-        ha, hb = _code(prior, args.a), _code(prior, args.b)
+        ha, hb = _code(prior, args.a, args.refine), _code(prior, args.b, args.refine)
         for i in range(args.steps):
             t = i / (args.steps - 1)
             path = args.output / f"step_{i:02d}.{args.format.lstrip('.')}"

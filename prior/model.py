@@ -3,7 +3,7 @@
     prior = GroomPrior.load()                 # prior/weights/*.safetensors
     h = prior.sample(seed=3)                  # (1, 512) hairstyle code
     guides = prior.decode(h)                  # Guides: strands (1, T, 100, 3), baldness
-    h2 = prior.encode(guides.strands, guides.present)
+    h2 = prior.encode(guides.strands, guides.present)  # refine=200: closer, slower
     mid = prior.interpolate(h, h2, 0.5)
     mix = prior.arithmetic(h1, h2, h3)        # h1 - h2 + h3
 
@@ -43,6 +43,12 @@ class GroomPrior(GuidePrior):
     bald_threshold = 0.8
     strand_lr = 0.01  # strand latents have a std of ~0.16
     strand_steps_scale = 1.0
+    # encode(refine=N): the terms beside the guide error (mm). A texel of the
+    # wrong baldness at p = 0.5 costs ~7 mm; a code of twice the training
+    # codes' norm costs 1 mm.
+    refine_bald_weight = 10.0
+    refine_code_weight = 0.25  # mm per unit of code_prior (||u||^2 / 512)
+    refine_lr = 0.05  # Adam, in standard units of the code
 
     def __init__(
         self,
@@ -147,12 +153,21 @@ class GroomPrior(GuidePrior):
         """Guide strands ``(B, T, 100, 3)`` on the scalp texels -> strand latents ``(B, T, 64)``."""
         return self.strand_vae.encode_strands(strands - strands[..., :1, :])[0]
 
-    def encode(self, strands: torch.Tensor, present: torch.Tensor | None = None) -> torch.Tensor:
-        """Guide strands ``(B, T, 100, 3)`` (``present (B, T)``: False = bald) -> codes ``(B, 512)``."""
+    def encode(self, strands: torch.Tensor, present: torch.Tensor | None = None,
+               refine: int = 0) -> torch.Tensor:  # fmt: skip
+        """Guide strands ``(B, T, 100, 3)`` (``present (B, T)``: False = bald) -> codes ``(B, 512)``.
+
+        The encoder's code (amortised inference), then, with ``refine`` > 0,
+        that many steps of :meth:`refine_code`: the encoder generalises only
+        near its training grooms (a real groom's code lands far out and
+        decodes to a short cap, docs/prior.md), the decoder spans more.
+        """
         if strands.ndim != 4 or strands.shape[1] != len(self.texels):
             raise ValueError(
                 f"strands must be (B, {len(self.texels)}, 100, 3), got {tuple(strands.shape)}"
             )
+        if isinstance(refine, bool) or not isinstance(refine, int) or refine < 0:
+            raise ValueError(f"refine must be an integer >= 0, not {refine!r}")
         b = len(strands)
         present = (
             torch.ones(strands.shape[:2], dtype=torch.bool) if present is None else present.bool()
@@ -162,7 +177,52 @@ class GroomPrior(GuidePrior):
         maps[:, :, self.texels[:, 0], self.texels[:, 1]] = lat.transpose(1, 2)
         bald = torch.zeros(b, 1, *MAP_SIZE, device=lat.device)
         bald[:, 0, self.texels[:, 0], self.texels[:, 1]] = (~present).float()
-        return self.hairstyle_vae.encode(maps, bald, self.scalp)[0]
+        h = self.hairstyle_vae.encode(maps, bald, self.scalp)[0]
+        return self.refine_code(h, strands, present, refine) if refine else h
+
+    def guide_error_mm(self, h: torch.Tensor, strands: torch.Tensor,
+                       present: torch.Tensor) -> torch.Tensor:  # fmt: skip
+        """``(B,)`` mean distance (mm) between the guides codes ``h (B, 512)``
+        decode to and ``strands (B, T, 100, 3)``, over the points of the texels
+        ``present (B, T)`` marks (the round-trip error of ``groomfit eval prior``)."""
+        return _position_error_mm(self.decode(h).strands, strands, present)
+
+    def refine_code(self, h: torch.Tensor, strands: torch.Tensor, present: torch.Tensor,
+                    steps: int) -> torch.Tensor:  # fmt: skip
+        """Codes ``h (B, 512)`` moved by ``steps`` of Adam towards the guides
+        ``strands (B, T, 100, 3)`` / ``present (B, T)``: the MAP code under
+        :meth:`guide_error_mm`, plus the baldness cross-entropy at every texel
+        (``refine_bald_weight``) and the code's prior (``refine_code_weight``
+        times :func:`prior.regularisers.code_prior`). Returns, per groom, the
+        best code seen, so never a worse one than ``h`` (``(B, 512)``)."""
+        present = present.bool()
+        target = (~present).to(h.dtype)
+        rows, cols = self.texels[:, 0], self.texels[:, 1]
+
+        def losses(u: torch.Tensor) -> torch.Tensor:
+            g = self.decode(self._h(u))
+            pos = _position_error_mm(g.strands, strands, present)
+            bald = g.baldness[:, rows, cols].clamp(1e-4, 1 - 1e-4)
+            bce = torch.nn.functional.binary_cross_entropy(bald, target, reduction="none").mean(1)
+            prior = u.square().mean(1)  # code_prior per groom
+            return pos + self.refine_bald_weight * bce + self.refine_code_weight * prior
+
+        with torch.enable_grad():
+            u = self._u(h.detach()).clone().requires_grad_(True)
+            best_u = u.detach().clone()
+            best = torch.full((len(h),), float("inf"), dtype=h.dtype, device=h.device)
+            opt = torch.optim.Adam([u], lr=self.refine_lr)
+            for step in range(steps + 1):
+                loss = losses(u)
+                better = loss.detach() < best
+                best = torch.where(better, loss.detach(), best)
+                best_u[better] = u.detach()[better]
+                if step == steps:
+                    break
+                (grad,) = torch.autograd.grad(loss.sum(), [u])
+                u.grad = grad
+                opt.step()
+        return self._h(best_u)
 
     # --- the Prior protocol (prior.protocol): u = (h - code_mean) / code_std
 
@@ -215,6 +275,15 @@ class GroomPrior(GuidePrior):
 CODES_KEYS = {"h": (1, 512), "latent_map": (1, 64, 24, 32), "baldness": (1, 1, 24, 32)}
 """The codes of the ``groomgen`` prior; other priors differ in ``h``'s and the
 latent-map's channel counts (``(1, H)``, ``(1, D, 24, 32)``)."""
+
+
+def _position_error_mm(decoded: torch.Tensor, strands: torch.Tensor,
+                       present: torch.Tensor) -> torch.Tensor:  # fmt: skip
+    """``(B,)`` mean point distance (mm) between ``decoded`` and ``strands``
+    ``(B, T, 100, 3)`` over the texels ``present (B, T)`` marks."""
+    err = (decoded - strands).norm(dim=-1).mean(-1) * 1000  # (B, T)
+    on = present.to(err.dtype)
+    return (err * on).sum(1) / on.sum(1).clamp(min=1)
 
 
 def _check_code_shape(k: str, shape: tuple) -> bool:

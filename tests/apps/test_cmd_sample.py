@@ -50,3 +50,19 @@ def test_interpolate_rejects_grooms_off_the_template_head(real_dev, tmp_path, ca
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "not on the template head" in err
     assert cli("interpolate", "seed:x", "seed:2", "-o", tmp_path / "i") == 2
+
+
+def test_interpolate_refines_a_groom_files_code(tmp_path, capsys):
+    out = tmp_path / "s.usda"
+    assert cli("sample", "--seed", 1, "--no-penetration", "-o", out) == 0
+    for refine in (0, 5):
+        assert cli("interpolate", "seed:2", out, "--steps", 2, "--refine", refine,
+                   "--no-penetration", "-o", tmp_path / f"r{refine}") == 0  # fmt: skip
+    # the far end is the file's groom, as close as its code decodes
+    a = read_curves(out).points
+    ends = [read_curves(tmp_path / f"r{r}" / "step_01.usda") for r in (0, 5)]
+    err = [np.abs(e.points - a).mean() if len(e.points) == len(a) else np.inf for e in ends]
+    assert err[1] < err[0], err
+    capsys.readouterr()
+    assert cli("interpolate", "seed:1", "seed:2", "--refine", -1, "-o", tmp_path / "x") == 2
+    assert "--refine must be >= 0" in capsys.readouterr().err

@@ -48,3 +48,36 @@ def test_out_of_head_bends_guides_and_keeps_roots_and_segments(head):
     assert torch.allclose(seg(fixed.strands[0][on]), seg(raw.strands[0][on]), atol=1e-6)
     inside = lambda s: head.mesh.contains(s[0][on][:, 1:].reshape(-1, 3).numpy()).mean()  # noqa: E731
     assert inside(raw.strands) > 0.05 and inside(fixed.strands) < 0.01
+
+
+def test_refined_codes_decode_closer_to_the_guides():
+    from prior.model import GroomPrior
+
+    prior = GroomPrior.load()
+    with torch.no_grad():
+        g = prior.decode(prior.sample(seed=2))
+        # guides no sample makes: every strand 1.5 times as long, as real hair often is
+        roots = g.strands[:, :, :1]
+        strands, present = roots + 1.5 * (g.strands - roots), g.present
+        plain = prior.encode(strands, present)
+        assert torch.equal(prior.encode(strands, present, refine=0), plain)
+        refined = prior.encode(strands, present, refine=40)
+        before = float(prior.guide_error_mm(plain, strands, present)[0])
+        after = float(prior.guide_error_mm(refined, strands, present)[0])
+    assert refined.shape == plain.shape and torch.isfinite(refined).all()
+    assert after < 0.9 * before, (before, after)
+    for bad in (-1, 2.5, True):
+        with pytest.raises(ValueError, match="refine must be"):
+            prior.encode(strands, present, refine=bad)
+
+
+def test_refine_code_never_returns_a_worse_code():
+    from prior.model import GroomPrior
+
+    prior = GroomPrior.load()
+    prior.refine_lr = 50.0  # steps far too large: every one of them makes things worse
+    with torch.no_grad():
+        g = prior.decode(prior.sample(seed=4))
+        h = prior.encode(g.strands, g.present)
+        out = prior.refine_code(h, g.strands, g.present, steps=3)
+    torch.testing.assert_close(out, h)
