@@ -126,7 +126,9 @@ class FreqPCAPrior(GuidePrior):
         g = torch.Generator().manual_seed(int(seed))
         return torch.randn(count, self.hairstyle_size, generator=g).to(self.roots.device)
 
-    def encode_guides(self, strands: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
+    def encode_guides(self, strands: torch.Tensor, present: torch.Tensor,
+                      refine: int = 0) -> torch.Tensor:  # fmt: skip
+        # refine: nothing to refine, the projection onto the basis is the nearest code
         if strands.ndim != 4 or strands.shape[1] != len(self.texels):
             raise ValueError(f"strands must be (B, {len(self.texels)}, 100, 3)")
         z = self.encode_strands(strands)

@@ -238,8 +238,9 @@ class GroomPrior(GuidePrior):
         """``(count, 512)`` codes of :meth:`sample` in standard units."""
         return self._u(self.sample(seed, count))
 
-    def encode_guides(self, strands: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
-        return self._u(self.encode(strands, present))
+    def encode_guides(self, strands: torch.Tensor, present: torch.Tensor,
+                      refine: int = 0) -> torch.Tensor:  # fmt: skip
+        return self._u(self.encode(strands, present, refine=refine))
 
     def decode_hairstyle(self, u: torch.Tensor) -> Guides:
         return self.decode(self._h(u))

@@ -111,8 +111,11 @@ class Prior(Protocol):
         """``(count, H)`` hairstyle codes drawn from the prior with ``seed``."""
         ...
 
-    def encode_guides(self, strands: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
-        """Guides ``(B, T, 100, 3)`` with ``present (B, T)`` -> hairstyle codes ``(B, H)``."""
+    def encode_guides(self, strands: torch.Tensor, present: torch.Tensor,
+                      refine: int = 0) -> torch.Tensor:  # fmt: skip
+        """Guides ``(B, T, 100, 3)`` with ``present (B, T)`` -> hairstyle codes ``(B, H)``;
+        ``refine``: steps that move an approximate (amortised) encoder's code
+        towards the guides (a prior whose encoder is exact ignores it)."""
         ...
 
     def decode_hairstyle(self, u: torch.Tensor) -> Guides:

@@ -197,6 +197,11 @@ class StepsConfig:
         "prior samples tried as the initial hairstyle code", metavar="K"))  # fmt: skip
     bank: bool = field(default=True, metadata=_help(
         "the encoded procedural-groom bank among the hairstyle candidates"))  # fmt: skip
+    # off by default: it wins the image-loss ranking on bob too, where it costs
+    # 0.18 F1 (benchmarks/RESULTS.md, first section)
+    grown: bool = field(default=False, metadata=_help(
+        "one more hairstyle candidate: guides grown through the 3D line field (stage 1b) from "
+        "every guide root, encoded by the prior (needs stage 1b)"))  # fmt: skip
     # coarse to fine: scoring every candidate on every view was half of stage 2
     screen_views: int = field(default=4, metadata=_help(
         "views (spread over the capture) every hairstyle candidate is scored on first; "

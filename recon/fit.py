@@ -200,7 +200,7 @@ def _reconstruct(capture_dir, out_dir, cfg: FitConfig, resume, overwrite, progre
     u = None  # (2)
     if prior.hairstyle_size > 0:
         t0 = time.perf_counter()
-        u = stages.fit_hairstyle(prior, objective, cfg, run)
+        u = stages.fit_hairstyle(prior, objective, cfg, run, geo)
         if not run.done("hairstyle"):
             run.finish("hairstyle", t0)
     t0 = time.perf_counter()  # (3)

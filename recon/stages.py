@@ -243,9 +243,16 @@ def objective(views, orients, align, head, cfg: FitConfig, device="cpu",
 # ----------------------------------------------------------------------------- (2) hairstyle
 
 
-def hairstyle_candidates(prior, cfg: FitConfig, progress: bool = False) -> torch.Tensor:
+GROWN_REFINE = 200
+"""Steps that move the grown guides' encoded code towards them (:meth:`prior.model.GroomPrior.refine_code`)."""
+
+
+def hairstyle_candidates(prior, cfg: FitConfig, progress: bool = False,
+                         geometry=None) -> torch.Tensor:  # fmt: skip
     """``(K, H)`` starting hairstyle codes: ``cfg.steps.candidates`` prior samples,
-    the mean, and (``cfg.steps.bank``) the encoded procedural bank."""
+    the mean, (``cfg.steps.bank``) the encoded procedural bank and
+    (``cfg.steps.grown``, with the capture's ``geometry``) the code of guides
+    grown through its line field (:func:`grown_hairstyle`)."""
     from recon.hairstyle_bank import hairstyle_bank
 
     device = prior.roots.device
@@ -254,7 +261,34 @@ def hairstyle_candidates(prior, cfg: FitConfig, progress: bool = False) -> torch
     cands.append(torch.zeros(1, prior.hairstyle_size, device=device))  # the mean
     if s.bank:
         cands.append(hairstyle_bank(prior, progress=progress).to(device))
+    if s.grown and geometry is not None and len(geometry.points):
+        code = grown_hairstyle(prior, geometry)
+        if code is not None:
+            cands.append(code.to(device))
     return torch.cat(cands)
+
+
+@torch.no_grad()
+def grown_hairstyle(prior, geometry) -> torch.Tensor | None:
+    """``(1, H)`` the code of guides grown from the prior's guide roots through
+    the line field of ``geometry`` (:func:`recon.geometry.growth.grow_guides`),
+    encoded and, where the prior can, refined towards them (``GROWN_REFINE``
+    steps): a start that comes from the capture, not from a recipe; None when
+    no guide grows. The recipes' candidates miss hair that none of them
+    resembles: on harolongo on its own head this start scores 3.5 where the
+    best of the 121 others scores 6.1, and F1 rises by 0.06; on bob it also
+    wins and F1 falls by 0.18, so it is off by default
+    (``benchmarks/RESULTS.md``, first section)."""
+    from prior.head import GUIDE_RES
+    from recon.geometry.growth import grow_guides
+
+    normals = torch.as_tensor(prior.head.scalp(GUIDE_RES).roots()[1], dtype=torch.float32)
+    strands, present = grow_guides(geometry, prior.roots.cpu().float(), normals)
+    if not bool(present.any()):
+        return None
+    device = prior.roots.device
+    return prior.encode_guides(strands[None].to(device), present[None].to(device),
+                               refine=GROWN_REFINE)  # fmt: skip
 
 
 @torch.no_grad()
@@ -292,12 +326,13 @@ def choose_hairstyle(prior, obj: Objective, codes: torch.Tensor, screen_views: i
     return int(np.argmin(scores)), scores
 
 
-def _hairstyle_start(prior, obj: Objective, cfg: FitConfig, run: RunState) -> torch.Tensor:
+def _hairstyle_start(prior, obj: Objective, cfg: FitConfig, run: RunState,
+                     geometry=None) -> torch.Tensor:  # fmt: skip
     """``(1, H)``: the best candidate, chosen once and checkpointed."""
     init = run.ckpt.load_tensors("hairstyle_init", {"u": (1, prior.hairstyle_size)})
     if init is not None:
         return init["u"].to(prior.roots.device)
-    codes = hairstyle_candidates(prior, cfg, progress=run.progress)
+    codes = hairstyle_candidates(prior, cfg, progress=run.progress, geometry=geometry)
     best, scores = choose_hairstyle(
         prior, obj, codes, cfg.steps.screen_views, cfg.steps.screen_keep
     )
@@ -314,10 +349,12 @@ def _hairstyle_start(prior, obj: Objective, cfg: FitConfig, run: RunState) -> to
     return u0
 
 
-def fit_hairstyle(prior, obj: Objective, cfg: FitConfig, run: RunState) -> torch.Tensor:
+def fit_hairstyle(prior, obj: Objective, cfg: FitConfig, run: RunState,
+                  geometry=None) -> torch.Tensor:  # fmt: skip
     """Stage 2: the hairstyle code ``(1, H)``, gradient descent from the best
-    candidate in a trust region around its decoding."""
-    u0 = _hairstyle_start(prior, obj, cfg, run)
+    candidate (:func:`hairstyle_candidates`, with the capture's ``geometry``)
+    in a trust region around its decoding."""
+    u0 = _hairstyle_start(prior, obj, cfg, run, geometry)
     with torch.no_grad():
         anchor = prior.decode_hairstyle(u0).strands[0]
     weight = cfg.objective.anchor_weight

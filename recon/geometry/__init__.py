@@ -14,7 +14,7 @@ to the export frame.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 import torch
@@ -154,6 +154,17 @@ class HairGeometry:
     photo: np.ndarray
     volume: Volume
     view_agreement: np.ndarray | None = None
+    _field: object = field(default=None, init=False, repr=False, compare=False)
+
+    def orientation_field(self):
+        """The :class:`recon.geometry.growth.OrientationField` of these line
+        points on this volume, built on first use and kept (stage 2's grown
+        guides and stage 5b share it)."""
+        if self._field is None:
+            from recon.geometry.growth import OrientationField
+
+            self._field = OrientationField(self.volume, self.points, self.tangents)
+        return self._field
 
 
 def _box(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -33,6 +33,9 @@ orientation-field hair capture does (strands traced from the scalp through a
   :func:`regrow` applies the rule and grows only the contradicted strands
   (most are not: 80-98 % on the bench scenes), the same result for a
   fraction of the work.
+* :func:`grow_guides`: guides grown from the guide texels' roots, which
+  the prior encodes into one more starting hairstyle (stage 2): a start
+  from the capture itself, for hair that no recipe resembles.
 * :func:`grow_strands`: stage 5b over a whole groom, in chunks, keeping a
   fitted strand where its grown one would enter the head.
 
@@ -46,7 +49,15 @@ import torch
 
 from prior import GroomfitError
 
-__all__ = ["OrientationField", "choose", "evidence", "grow", "grow_strands", "regrow"]
+__all__ = [
+    "OrientationField",
+    "choose",
+    "evidence",
+    "grow",
+    "grow_guides",
+    "grow_strands",
+    "regrow",
+]
 
 _PAIRS = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))  # the tensor's 6 entries
 
@@ -255,7 +266,7 @@ def grow_strands(points: np.ndarray, geo, head, *, penetration: bool = True,
     from prior.refine import inside_vertices
     from prior.strands import resample_polylines
 
-    field = OrientationField(geo.volume, geo.points, geo.tangents)
+    field = geo.orientation_field()
     lines, tangents = cKDTree(geo.points), geo.tangents.astype(np.float64)
     lo, hi = geo.volume.bounds()
     max_length = 2.0 * float(np.linalg.norm(hi - lo))  # no strand is longer inside the hair
@@ -281,3 +292,29 @@ def grow_strands(points: np.ndarray, geo, head, *, penetration: bool = True,
                "grown_fraction": round(chosen / max(len(points), 1), 4),
                "rejected_penetrating": rejected}  # fmt: skip
     return out, summary
+
+
+def grow_guides(geo, roots: torch.Tensor, normals: torch.Tensor,
+                min_length: float = 0.02) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
+    """Guides grown through the line field of ``geo`` (a
+    :class:`recon.geometry.HairGeometry`, fit frame) from ``roots (T, 3)``
+    along the scalp ``normals (T, 3)``.
+
+    Returns ``strands (T, 100, 3)`` float32 (resampled to 100 points; metres)
+    and ``present (T,)``: False where a guide stays inside the hair volume
+    for less than ``min_length`` metres (a root outside the hair, or hair
+    the volume does not reach), as bald.
+    """
+    from prior.strands import resample_polylines
+
+    if roots.ndim != 2 or roots.shape[-1] != 3 or normals.shape != roots.shape:
+        raise ValueError(f"roots and normals must be (T, 3), got {tuple(roots.shape)}, "
+                         f"{tuple(normals.shape)}")  # fmt: skip
+    field = geo.orientation_field()
+    lo, hi = geo.volume.bounds()
+    paths = grow(field, roots, normals, max_length=2.0 * float(np.linalg.norm(hi - lo)))
+    counts = np.array([len(p) for p in paths])
+    flat, _ = resample_polylines(np.concatenate(paths), counts, 100)
+    strands = torch.as_tensor(flat, dtype=torch.float32).reshape(-1, 100, 3)
+    length = (strands[:, 1:] - strands[:, :-1]).norm(dim=-1).sum(-1)
+    return strands, length >= min_length

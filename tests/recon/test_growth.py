@@ -10,7 +10,15 @@ from scipy.spatial import cKDTree
 
 from prior import GroomfitError
 from recon.geometry import HairGeometry
-from recon.geometry.growth import OrientationField, choose, evidence, grow, grow_strands, regrow
+from recon.geometry.growth import (
+    OrientationField,
+    choose,
+    evidence,
+    grow,
+    grow_guides,
+    grow_strands,
+    regrow,
+)
 from recon.geometry.volume import Volume
 
 VOXEL = 0.002
@@ -156,3 +164,51 @@ def test_bad_input(box):
         grow(field, torch.zeros(2, 3), torch.zeros(3, 3))
     with pytest.raises(ValueError, match="step"):
         grow(field, torch.zeros(1, 3), torch.ones(1, 3), step=0.0)
+
+
+def test_guides_grow_from_roots_inside_the_hair_and_roots_outside_are_bald(box):
+    vol, pts, tan, _ = box
+    geo = HairGeometry(pts.astype(np.float32), tan.astype(np.float32), np.ones(len(pts), np.float32),
+                       np.full(len(pts), 3), np.ones(len(pts), np.float32), vol)  # fmt: skip
+    top = vol.bounds()[1][1]
+    roots = torch.tensor([[0.01, top - 0.001, 0.01], [0.03, top - 0.001, 0.02],
+                          [0.02, top + 0.05, 0.02]])  # fmt: skip
+    down = torch.tensor([[0.0, -1.0, 0.0]] * 3)
+    strands, present = grow_guides(geo, roots, down)
+    assert strands.shape == (3, 100, 3) and strands.dtype == torch.float32
+    assert present.tolist() == [True, True, False]  # the third root is 5 cm above the hair
+    torch.testing.assert_close(strands[:2, 0], roots[:2].float())
+    length = (strands[:2, 1:] - strands[:2, :-1]).norm(dim=-1).sum(-1)
+    assert bool(((length > 0.18) & (length < 0.21)).all())  # down the 20 cm box
+    with pytest.raises(ValueError, match=r"\(T, 3\)"):
+        grow_guides(geo, roots, down[:2])
+
+
+def test_grown_hairstyle_is_one_more_start_when_asked():
+    from prior.head import GUIDE_RES
+    from prior.model import GroomPrior
+    from recon.config import preset_config
+    from recon.stages import grown_hairstyle, hairstyle_candidates
+
+    prior = GroomPrior.load()
+    roots, normals, _ = prior.head.scalp(GUIDE_RES).roots()
+    # hair everywhere around the scalp, its line points 1 cm out, running outward
+    lo, hi = roots.min(0) - 0.06, roots.max(0) + 0.06
+    occupied = np.ones(tuple(np.ceil((hi - lo) / 0.004).astype(int)), dtype=bool)
+    pts = (roots + 0.01 * normals).astype(np.float32)
+    geo = HairGeometry(pts, normals.astype(np.float32), np.ones(len(pts), np.float32),
+                       np.full(len(pts), 3), np.ones(len(pts), np.float32),
+                       Volume(occupied, lo, 0.004))  # fmt: skip
+    code = grown_hairstyle(prior, geo)
+    assert code.shape == (1, prior.hairstyle_size) and torch.isfinite(code).all()
+    cfg = preset_config("fast")
+    cfg.steps.candidates, cfg.steps.bank = 2, False
+    assert len(hairstyle_candidates(prior, cfg, geometry=geo)) == 3  # off by default
+    cfg.steps.grown = True
+    cands = hairstyle_candidates(prior, cfg, geometry=geo)
+    assert len(cands) == 4 and torch.equal(cands[-1:], code)
+    # no root inside the hair: no start
+    far = HairGeometry(pts + 1.0, geo.tangents, geo.confidence, geo.inliers, geo.photo,
+                       Volume(occupied, lo + 1.0, 0.004))  # fmt: skip
+    assert grown_hairstyle(prior, far) is None
+    assert len(hairstyle_candidates(prior, cfg, geometry=far)) == 3
