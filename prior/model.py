@@ -43,9 +43,9 @@ class GroomPrior(GuidePrior):
     bald_threshold = 0.8
     strand_lr = 0.01  # strand latents have a std of ~0.16
     strand_steps_scale = 1.0
-    # encode(refine=N): the terms beside the guide error (mm). A texel of the
-    # wrong baldness at p = 0.5 costs ~7 mm; a code of twice the training
-    # codes' norm costs 1 mm.
+    # encode(refine=N): the terms beside the guide error (mm). The baldness
+    # cross-entropy is a mean over the texels: p = 0.5 on every texel costs
+    # ~7 mm; a code of twice the training codes' norm costs 1 mm.
     refine_bald_weight = 10.0
     refine_code_weight = 0.25  # mm per unit of code_prior (||u||^2 / 512)
     refine_lr = 0.05  # Adam, in standard units of the code

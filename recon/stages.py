@@ -276,7 +276,7 @@ def grown_hairstyle(prior, geometry) -> torch.Tensor | None:
     steps): a start that comes from the capture, not from a recipe; None when
     no guide grows. The recipes' candidates miss hair that none of them
     resembles: on harolongo on its own head this start scores 3.5 where the
-    best of the 121 others scores 6.1, and F1 rises by 0.06; on bob it also
+    best of the 121 others scores 6.1, and F1 rises by 0.04-0.06; on bob it also
     wins and F1 falls by 0.18, so it is off by default
     (``benchmarks/RESULTS.md``, first section)."""
     from prior.head import GUIDE_RES
